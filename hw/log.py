@@ -1,0 +1,187 @@
+"""``Log``: a time vector plus named signals with units.
+
+A simulated run and a rig run become the same object, so that every tool
+downstream (identification, filtering, metrics, plots) reads one form.
+Arrays are time-major, float64, shape (N,).
+
+Canonical signal names (units): ``p, e, lambda`` (rad, encoder angles),
+``p_dot, e_dot, lambda_dot`` (rad/s, the rig's 50/(s+50) filtered
+derivatives), ``Vf, Vb, Vs, Vd`` (V, commanded, before the clamp),
+references ``p_ref, e_dot_ref, lambda_ref, e_ref`` and IMU signals
+``p_acc, e_acc, p_dot_gyro, e_dot_gyro, lambda_dot_gyro``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hw.errors import LogFormatError
+
+DEFAULT_UNITS = {
+    "p": "rad", "e": "rad", "lambda": "rad",
+    "p_dot": "rad/s", "e_dot": "rad/s", "lambda_dot": "rad/s",
+    "Vf": "V", "Vb": "V", "Vs": "V", "Vd": "V", "Vs_tilde": "V",
+    "p_ref": "rad", "e_ref": "rad", "lambda_ref": "rad", "e_dot_ref": "rad/s",
+    "p_acc": "rad", "e_acc": "rad",
+    "p_dot_gyro": "rad/s", "e_dot_gyro": "rad/s", "lambda_dot_gyro": "rad/s",
+}
+
+
+@dataclass
+class Log:
+    """One recorded or simulated run.
+
+    t: (N,) s, strictly increasing. signals: name -> (N,) array.
+    units: name -> unit string. meta: provenance (source file, rig, controller...).
+    """
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    units: dict[str, str] = field(default_factory=dict)
+    meta: dict[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.t = np.asarray(self.t, dtype=float).reshape(-1)
+        src = self.meta.get("source", "<log>")
+        for k, v in list(self.signals.items()):
+            arr = np.asarray(v, dtype=float).reshape(-1)
+            if arr.shape != self.t.shape:
+                raise LogFormatError(f"{src}: signal {k!r} has {arr.size} samples, "
+                                     f"time has {self.t.size}")
+            self.signals[k] = arr
+            self.units.setdefault(k, DEFAULT_UNITS.get(k, ""))
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.signals[name]
+        except KeyError:
+            src = self.meta.get("source", "<log>")
+            raise LogFormatError(f"{src}: missing required signal {name!r} "
+                                 f"(has {sorted(self.signals)})") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.signals
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def dt(self) -> float:
+        """Median sample time, s."""
+        return float(np.median(np.diff(self.t))) if self.n > 1 else float("nan")
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if self.n else 0.0
+
+    def slice(self, t0: float, t1: float) -> Log:
+        """The samples with t0 <= t < t1 (a segment, same units and meta)."""
+        m = (self.t >= t0) & (self.t < t1)
+        return Log(self.t[m], {k: v[m] for k, v in self.signals.items()}, dict(self.units),
+                   dict(self.meta) | {"segment": [float(t0), float(t1)]})
+
+    def matrix(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
+        """Signals stacked time-major, shape (N, len(names))."""
+        return np.column_stack([self[n] for n in names])
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save(log: Log, path: str | os.PathLike) -> None:
+    """Write ``log`` as ``.npz`` or ``.csv`` (by suffix), atomically."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        buf = io.BytesIO()
+        np.savez_compressed(buf, t=log.t, **{f"s_{k}": v for k, v in log.signals.items()},
+                            _units=json.dumps(log.units), _meta=json.dumps(log.meta, default=str))
+        _atomic_bytes(path, buf.getvalue())
+    elif path.suffix == ".csv":
+        names = list(log.signals)
+        out = io.StringIO()
+        out.write(f"# helilab log; meta: {json.dumps(log.meta, default=str)}\n")
+        w = csv.writer(out)
+        w.writerow(["t"] + names)
+        w.writerow(["s"] + [log.units.get(n, "") for n in names])
+        for i in range(log.n):
+            w.writerow([repr(log.t[i])] + [repr(log.signals[n][i]) for n in names])
+        _atomic_bytes(path, out.getvalue().encode())
+    else:
+        raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")
+
+
+def load(path: str | os.PathLike) -> Log:
+    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row)."""
+    path = Path(path)
+    if not path.exists():
+        raise LogFormatError(f"{path}: log file not found")
+    if path.suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                t = z["t"]
+                sig = {k[2:]: z[k] for k in z.files if k.startswith("s_")}
+                units = json.loads(str(z["_units"])) if "_units" in z.files else {}
+                meta = json.loads(str(z["_meta"])) if "_meta" in z.files else {}
+        except (OSError, ValueError, KeyError) as exc:
+            raise LogFormatError(f"{path}: not a helilab .npz log ({exc})") from None
+        meta["source"] = str(path)
+        return Log(t, sig, units, meta)
+    if path.suffix == ".csv":
+        return _load_csv(path)
+    raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")
+
+
+def _load_csv(path: Path) -> Log:
+    lines = [ln for ln in path.read_text().splitlines() if not ln.startswith("#") and ln.strip()]
+    rows = list(csv.reader(lines))
+    if len(rows) < 2:
+        raise LogFormatError(f"{path}: CSV log needs a header row and data rows")
+    header = [h.strip() for h in rows[0]]
+    if "t" not in header:
+        raise LogFormatError(f"{path}: CSV header has no 't' column (got {header})")
+    units = {}
+    body = rows[1:]
+    if body and not _is_number(body[0][0]):
+        units = dict(zip(header, (u.strip() for u in body[0]), strict=False))
+        body = body[1:]
+    data = np.full((len(body), len(header)), np.nan)
+    for i, row in enumerate(body):
+        if len(row) != len(header):
+            raise LogFormatError(f"{path}: row {i} has {len(row)} columns, header has "
+                                 f"{len(header)}")
+        for j, cell in enumerate(row):
+            try:
+                data[i, j] = float(cell)
+            except ValueError:
+                raise LogFormatError(f"{path}: signal {header[j]!r}, sample {i}: "
+                                     f"not a number ({cell!r})") from None
+    ti = header.index("t")
+    sig = {h: data[:, j] for j, h in enumerate(header) if j != ti}
+    units.pop("t", None)
+    return Log(data[:, ti], sig, units, {"source": str(path)})
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False

@@ -1,0 +1,223 @@
+"""The rig's equations of motion, written once, in CasADi.
+
+State (true angles, rad and rad/s)::
+
+    x = [p, p_dot, e, e_dot, lambda, lambda_dot (, vf, vb)]
+
+The last two states exist only with a motor lag (``tau_m > 0``): they are
+the effective motor voltages, which follow the clamped commands through a
+first-order lag. Inputs are the commanded motor voltages ``u = [Vf, Vb]``;
+each is clamped to ``[v_min, v_max]`` as the rig's amplifier does.
+
+Equations (lab report eq. 2a-2c, with the terms the report left out)::
+
+    J_p p''      = l_p Kf (Vb - Vf) - d_p p' - c_p sgn(p') - k_pitch sin p
+    J_e e''      = g (m_c l_c - 2 m_p l_h) cos e + Kf (Vf + Vb) l_h cos p
+                   - d_e e' - c_e sgn(e')
+    J_lambda l'' = Kf (Vf + Vb) l_h sin p cos e - d_lambda l' - c_lambda sgn(l')
+
+``sgn`` is smoothed as ``tanh(w / COULOMB_EPS)`` so that the equations stay
+differentiable for Gauss-Newton and the FMU's directional derivatives.
+The encoder reads ``e_enc = e - e_offset``.
+
+Everything else (simulator, linearization, identification, Kalman model,
+FMU C code) is derived from :func:`dynamics`.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from hw.params import RigParams
+
+#: Speed at which the smoothed Coulomb friction reaches 76 % of its full
+#: torque, rad/s. Small against the rig's typical rates (0.1-2 rad/s) and
+#: large enough that RK4 at 2 ms stays stable (slope c / (eps J) << 1/h).
+COULOMB_EPS = 0.05
+
+
+class State(IntEnum):
+    """Index of each state in x."""
+
+    P = 0
+    P_DOT = 1
+    E = 2
+    E_DOT = 3
+    LAMBDA = 4
+    LAMBDA_DOT = 5
+    VF = 6  # only with motor lag
+    VB = 7  # only with motor lag
+
+
+class Input(IntEnum):
+    """Index of each commanded motor voltage in u."""
+
+    VF = 0
+    VB = 1
+
+
+STATE_NAMES = ("p", "p_dot", "e", "e_dot", "lambda", "lambda_dot", "vf", "vb")
+STATE_UNITS = ("rad", "rad/s", "rad", "rad/s", "rad", "rad/s", "V", "V")
+
+#: RigParams fields in the order of the parameter vector theta.
+THETA_FIELDS: tuple[str, ...] = (
+    "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
+    "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
+    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
+)
+THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
+N_THETA = len(THETA_FIELDS)
+NU = 2
+ND = 3  # external disturbance torques [pitch, elevation, travel], N m
+
+
+def nx_of(motor_lag: bool) -> int:
+    """Number of states: 6, or 8 with the motor-lag states."""
+    return 8 if motor_lag else 6
+
+
+def has_lag(params: RigParams) -> bool:
+    """Whether ``params`` asks for the motor-lag states (tau_m > 0)."""
+    return params.tau_m > 0.0
+
+
+def theta_of(params: RigParams) -> np.ndarray:
+    """Parameter vector theta, shape (N_THETA,), in THETA_FIELDS order."""
+    return np.array([getattr(params, k) for k in THETA_FIELDS], dtype=float)
+
+
+def params_from_theta(theta: np.ndarray, base: RigParams) -> RigParams:
+    """Inverse of :func:`theta_of` (validated); ``base`` supplies the name."""
+    theta = np.asarray(theta, dtype=float).reshape(-1)
+    return base.with_(**{k: float(theta[i]) for i, k in enumerate(THETA_FIELDS)})
+
+
+def clamp(u, v_min, v_max):
+    """Per-motor voltage clamp of the rig's amplifier (works on CasADi and numpy)."""
+    if isinstance(u, np.ndarray):
+        return np.clip(u, v_min, v_max)
+    return ca.fmin(ca.fmax(u, v_min), v_max)
+
+
+def rhs_expr(x, u, theta, motor_lag: bool, d=None):
+    """Symbolic xdot of eq. (2a-2c) with damping, friction, restoring torque and lag.
+
+    x: (nx,), u: (2,) V, theta: (N_THETA,), d: (3,) external torques about the
+    pitch, elevation and travel axes, N m (None = 0). CasADi SX or MX.
+    Returns (nx,).
+    """
+    if d is None:
+        d = ca.DM.zeros(ND)
+    t = {k: theta[i] for i, k in enumerate(THETA_FIELDS)}
+    p, pd, e, ed, lam, lamd = (x[i] for i in range(6))
+    u_sat = clamp(u, t["v_min"], t["v_max"])
+    if motor_lag:
+        vf, vb = x[6], x[7]
+    else:
+        vf, vb = u_sat[0], u_sat[1]
+    thrust_sum = t["Kf"] * (vf + vb)
+
+    def coulomb(c, w):
+        return c * ca.tanh(w / COULOMB_EPS)
+
+    # eq. (2a) + viscous damping + Coulomb friction + pendulum restoring torque
+    p_dd = (t["l_p"] * t["Kf"] * (vb - vf) - t["d_p"] * pd - coulomb(t["c_p"], pd)
+            - t["k_pitch"] * ca.sin(p) + d[0]) / t["J_p"]
+    # eq. (2b)
+    grav = t["g"] * (t["m_c"] * t["l_c"] - 2.0 * t["m_p"] * t["l_h"])
+    e_dd = (grav * ca.cos(e) + thrust_sum * t["l_h"] * ca.cos(p)
+            - t["d_e"] * ed - coulomb(t["c_e"], ed) + d[1]) / t["J_e"]
+    # eq. (2c)
+    lam_dd = (thrust_sum * t["l_h"] * ca.sin(p) * ca.cos(e)
+              - t["d_lambda"] * lamd - coulomb(t["c_lambda"], lamd) + d[2]) / t["J_lambda"]
+    out = [pd, p_dd, ed, e_dd, lamd, lam_dd]
+    if motor_lag:
+        out += [(u_sat[0] - vf) / t["tau_m"], (u_sat[1] - vb) / t["tau_m"]]
+    return ca.vertcat(*out)
+
+
+@lru_cache(maxsize=None)
+def dynamics(motor_lag: bool = False) -> ca.Function:
+    """The named CasADi function ``heli_rhs(x, u, theta, d) -> xdot``.
+
+    Shapes: x (nx,), u (2,) V, theta (N_THETA,), d (3,) N m -> xdot (nx,).
+    """
+    nx = nx_of(motor_lag)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", NU)
+    th = ca.SX.sym("theta", N_THETA)
+    d = ca.SX.sym("d", ND)
+    return ca.Function("heli_rhs", [x, u, th, d], [rhs_expr(x, u, th, motor_lag, d)],
+                       ["x", "u", "theta", "d"], ["xdot"])
+
+
+def rk4_expr(f: ca.Function, x, u, theta, d, h, substeps: int = 1):
+    """Classical RK4 over one step h (inputs held), ``substeps`` equal sub-steps."""
+    dt = h / substeps
+    for _ in range(substeps):
+        k1 = f(x, u, theta, d)
+        k2 = f(x + dt / 2 * k1, u, theta, d)
+        k3 = f(x + dt / 2 * k2, u, theta, d)
+        k4 = f(x + dt * k3, u, theta, d)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+@lru_cache(maxsize=None)
+def rk4_step(motor_lag: bool = False, substeps: int = 1) -> ca.Function:
+    """``heli_rk4(x, u, theta, d, h) -> x_next``: one fixed RK4 step of :func:`dynamics`."""
+    nx = nx_of(motor_lag)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", NU)
+    th = ca.SX.sym("theta", N_THETA)
+    d = ca.SX.sym("d", ND)
+    h = ca.SX.sym("h")
+    xn = rk4_expr(dynamics(motor_lag), x, u, th, d, h, substeps)
+    return ca.Function("heli_rk4", [x, u, th, d, h], [xn], ["x", "u", "theta", "d", "h"],
+                       ["x_next"])
+
+
+@lru_cache(maxsize=None)
+def encoders() -> ca.Function:
+    """``heli_encoders(x, theta) -> [p, e_enc, lambda]``, e_enc = e - e_offset (rad)."""
+    x = ca.SX.sym("x", 6)
+    th = ca.SX.sym("theta", N_THETA)
+    y = ca.vertcat(x[State.P], x[State.E] - th[THETA_INDEX["e_offset"]], x[State.LAMBDA])
+    return ca.Function("heli_encoders", [x, th], [y], ["x", "theta"], ["y"])
+
+
+def rest_state(params: RigParams, e_encoder: float = 0.0, p: float = 0.0,
+               lam: float = 0.0) -> np.ndarray:
+    """State of the rig at rest with the given encoder angles, shape (nx,)."""
+    x = np.zeros(nx_of(has_lag(params)))
+    x[State.P] = p
+    x[State.E] = e_encoder + params.e_offset
+    x[State.LAMBDA] = lam
+    return x
+
+
+def hover_input(params: RigParams) -> np.ndarray:
+    """Motor voltages [Vf, Vb] that hold p = e = 0 (true), V: Vs0/2 each (eq. 7a)."""
+    return np.full(NU, params.Vs0 / 2.0)
+
+
+def hover_state(params: RigParams) -> np.ndarray:
+    """Equilibrium state at p = e = 0 (true), shape (nx,); lag states at Vs0/2."""
+    x = np.zeros(nx_of(has_lag(params)))
+    if has_lag(params):
+        x[State.VF] = x[State.VB] = params.Vs0 / 2.0
+    return x
+
+
+def vs_vd_to_vf_vb(vs, vd):
+    """(Vs, Vd) -> (Vf, Vb) with Vs = Vf + Vb, Vd = Vb - Vf."""
+    return (vs - vd) / 2.0, (vs + vd) / 2.0
+
+
+def vf_vb_to_vs_vd(vf, vb):
+    """(Vf, Vb) -> (Vs, Vd) with Vs = Vf + Vb, Vd = Vb - Vf."""
+    return vf + vb, vb - vf

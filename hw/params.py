@@ -1,0 +1,346 @@
+"""Rig parameters, presets and their TOML form.
+
+All values are SI: metres, kilograms, seconds, radians, volts, newtons.
+Equation numbers refer to the 2019 TTK4115 lab report.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from hw.errors import ConfigError
+
+#: Field name -> (unit, one-line meaning, constraint). Constraint is one of
+#: "pos" (> 0), "nonneg" (>= 0), "any" (finite), "angle" (|x| < pi/2).
+FIELD_INFO: dict[str, tuple[str, str, str]] = {
+    "g": ("m/s^2", "gravitational acceleration", "pos"),
+    "l_c": ("m", "elevation axis to counterweight", "pos"),
+    "l_h": ("m", "elevation axis to helicopter head", "pos"),
+    "l_p": ("m", "pitch axis to each motor", "pos"),
+    "m_p": ("kg", "mass of one motor with propeller", "pos"),
+    "m_c": ("kg", "counterweight mass", "pos"),
+    "Kf": ("N/V", "motor force constant", "pos"),
+    "J_p": ("kg m^2", "moment of inertia about the pitch axis", "pos"),
+    "J_e": ("kg m^2", "moment of inertia about the elevation axis", "pos"),
+    "J_lambda": ("kg m^2", "moment of inertia about the travel axis", "pos"),
+    "e_offset": ("rad", "encoder elevation = true elevation - e_offset", "angle"),
+    "d_p": ("N m s/rad", "viscous damping, pitch", "nonneg"),
+    "d_e": ("N m s/rad", "viscous damping, elevation", "nonneg"),
+    "d_lambda": ("N m s/rad", "viscous damping, travel", "nonneg"),
+    "v_min": ("V", "lower clamp of each motor voltage", "any"),
+    "v_max": ("V", "upper clamp of each motor voltage", "any"),
+    "tau_m": ("s", "first-order motor (thrust) lag; 0 = none", "nonneg"),
+    "k_pitch": ("N m", "pitch restoring torque -k_pitch sin(p) (head CoM below the axis)", "any"),
+    "c_p": ("N m", "Coulomb friction torque, pitch", "nonneg"),
+    "c_e": ("N m", "Coulomb friction torque, elevation", "nonneg"),
+    "c_lambda": ("N m", "Coulomb friction torque, travel", "nonneg"),
+}
+
+#: Keys written to and read from TOML, in this order (the foundation's list,
+#: then the extended model terms).
+TOML_KEYS: tuple[str, ...] = (
+    "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
+    "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
+    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
+)
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """Physical parameters of one 3-DOF helicopter rig (SI units).
+
+    Build with :func:`preset` or :func:`load`; every construction is
+    validated, so an instance always holds finite, physical values.
+    ``name`` is provenance only and does not enter the model.
+    """
+
+    l_c: float
+    l_h: float
+    l_p: float
+    m_p: float
+    m_c: float
+    Kf: float
+    J_p: float
+    J_e: float
+    J_lambda: float
+    e_offset: float = 0.0
+    d_p: float = 0.0
+    d_e: float = 0.0
+    d_lambda: float = 0.0
+    v_min: float = -5.0
+    v_max: float = 5.0
+    tau_m: float = 0.0
+    k_pitch: float = 0.0
+    c_p: float = 0.0
+    c_e: float = 0.0
+    c_lambda: float = 0.0
+    g: float = 9.81
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if f.name == "name":
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ConfigError(f"RigParams.{f.name} must be a number, got {value!r}")
+            value = float(value)
+            object.__setattr__(self, f.name, value)
+            rule = FIELD_INFO[f.name][2]
+            if not math.isfinite(value):
+                raise ConfigError(f"RigParams.{f.name} must be finite, got {value}")
+            if rule == "pos" and value <= 0.0:
+                raise ConfigError(f"RigParams.{f.name} must be > 0, got {value}")
+            if rule == "nonneg" and value < 0.0:
+                raise ConfigError(f"RigParams.{f.name} must be >= 0, got {value}")
+            if rule == "angle" and abs(value) >= math.pi / 2:
+                raise ConfigError(f"RigParams.{f.name} must lie in (-pi/2, pi/2) rad, got {value}")
+        if self.v_min >= self.v_max:
+            raise ConfigError(f"RigParams.v_min must be < v_max, got {self.v_min} >= {self.v_max}")
+        if self.gravity_torque >= 0.0:
+            raise ConfigError(
+                "RigParams: the head must be heavier than the counterweight "
+                f"(2 m_p l_h > m_c l_c), got 2*{self.m_p}*{self.l_h} <= {self.m_c}*{self.l_c}"
+            )
+
+    # -- derived constants (eq. 4-7) -------------------------------------------------
+    @property
+    def gravity_torque(self) -> float:
+        """Net gravity torque about the elevation axis at e = 0, N m (eq. 2b): m_c g l_c - 2 m_p g l_h."""
+        return self.g * (self.m_c * self.l_c - 2.0 * self.m_p * self.l_h)
+
+    @property
+    def L1(self) -> float:
+        """L1 = Kf l_p, N m / V (eq. 4a)."""
+        return self.Kf * self.l_p
+
+    @property
+    def L2(self) -> float:
+        """L2 = Kf l_h, N m / V (eq. 4b)."""
+        return self.Kf * self.l_h
+
+    @property
+    def L3(self) -> float:
+        """L3 = Kf l_h, N m / V (eq. 4c)."""
+        return self.Kf * self.l_h
+
+    @property
+    def Vs0(self) -> float:
+        """Hover sum voltage at p = e = 0, V (eq. 7a)."""
+        return -self.gravity_torque / (self.Kf * self.l_h)
+
+    @property
+    def K1(self) -> float:
+        """K1 = L1 / J_p, rad / (V s^2) (eq. 5a)."""
+        return self.L1 / self.J_p
+
+    @property
+    def K2(self) -> float:
+        """K2 = L2 / J_e, rad / (V s^2) (eq. 5b)."""
+        return self.L2 / self.J_e
+
+    @property
+    def K3(self) -> float:
+        """K3 = Vs0 L3 / J_lambda, 1/s^2 (eq. 5c)."""
+        return self.Vs0 * self.L3 / self.J_lambda
+
+    def hover_vs(self, e_encoder: float = 0.0) -> float:
+        """Quasi-static sum voltage that holds the arm still at an encoder elevation, V.
+
+        From eq. (2b) with p = 0 and no motion: Kf Vs l_h = -gravity_torque cos(e_true),
+        e_true = e_encoder + e_offset. This is what a rig log's slow segments measure,
+        and what pins Kf and e_offset together.
+        """
+        return self.Vs0 * math.cos(e_encoder + self.e_offset)
+
+    def with_(self, **changes: float | str) -> RigParams:
+        """A copy with some fields changed (validated)."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ConfigError(f"RigParams has no field(s) {sorted(unknown)}")
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict[str, float]:
+        """The numeric fields as a dict keyed by the TOML names."""
+        d = asdict(self)
+        return {k: d[k] for k in TOML_KEYS}
+
+
+def kf_from_hover(vs0: float, *, l_c: float, l_h: float, m_p: float, m_c: float,
+                  g: float = 9.81) -> float:
+    """Motor force constant from a measured hover voltage, N/V (eq. 7b).
+
+    Raises ConfigError when vs0 is not positive or the geometry cannot hover.
+    """
+    if not (math.isfinite(vs0) and vs0 > 0):
+        raise ConfigError(f"hover voltage must be a positive number of volts, got {vs0}")
+    num = (2.0 * m_p * g * l_h - m_c * g * l_c)
+    if num <= 0:
+        raise ConfigError("geometry cannot hover: 2 m_p l_h must exceed m_c l_c")
+    return num / (vs0 * l_h)
+
+
+def point_mass_inertias(l_c: float, l_h: float, l_p: float, m_p: float,
+                        m_c: float) -> tuple[float, float, float]:
+    """(J_p, J_e, J_lambda) of the point-mass model of Table 1, kg m^2.
+
+    J_p = 2 m_p l_p^2, J_e = m_c l_c^2 + 2 m_p l_h^2,
+    J_lambda = m_c l_c^2 + 2 m_p (l_h^2 + l_p^2).
+    """
+    j_p = 2.0 * m_p * l_p**2
+    j_e = m_c * l_c**2 + 2.0 * m_p * l_h**2
+    j_l = m_c * l_c**2 + 2.0 * m_p * (l_h**2 + l_p**2)
+    return j_p, j_e, j_l
+
+
+def _geometry_preset(name: str, l_c: float, m_p: float, hover_vs: float,
+                     e_offset: float) -> RigParams:
+    geo = dict(l_c=l_c, l_h=0.66, l_p=0.175, m_p=m_p, m_c=1.92)
+    j_p, j_e, j_l = point_mass_inertias(**geo)
+    kf = kf_from_hover(hover_vs, **geo)
+    return RigParams(**geo, Kf=kf, J_p=j_p, J_e=j_e, J_lambda=j_l, e_offset=e_offset, name=name)
+
+
+def preset(name: str) -> RigParams:
+    """A named parameter set.
+
+    ``report_2019``
+        Table 1 of the lab report: Kf = 0.1421 N/V from Vs0 = 7 V (eq. 7b),
+        point-mass inertias, e_offset = -31 deg, no friction, no lag.
+    ``heli_3_10``
+        Helicopters 3-10 (l_c 0.46 m, m_p 0.72 kg), point-mass inertias,
+        Kf from eq. (7b) with the 8 V hover Vs of those rigs' logs.
+    ``heli_1_2``
+        Helicopters 1-2 (l_c 0.40 m, m_p 0.65 kg), point-mass inertias,
+        Kf from eq. (7b) with the 6 V hover Vs of those rigs' logs.
+
+    The two rig presets are the known anchor of an identification (geometry
+    and masses) with rough starting values for the rest.
+    """
+    if name == "report_2019":
+        return RigParams(l_c=0.46, l_h=0.66, l_p=0.175, m_p=0.72, m_c=1.92, Kf=0.1421,
+                         J_p=0.0441, J_e=1.0335, J_lambda=1.0776,
+                         e_offset=math.radians(-31.0), name=name)
+    if name == "heli_3_10":
+        return _geometry_preset(name, l_c=0.46, m_p=0.72, hover_vs=8.0, e_offset=0.0)
+    if name == "heli_1_2":
+        return _geometry_preset(name, l_c=0.40, m_p=0.65, hover_vs=6.0, e_offset=0.0)
+    raise ConfigError(f"unknown rig preset {name!r}; choose one of {PRESETS}")
+
+
+PRESETS: tuple[str, ...] = ("report_2019", "heli_3_10", "heli_1_2")
+
+
+def to_toml(params: RigParams, *, comment: str | None = None,
+            extra: dict[str, dict[str, object]] | None = None) -> str:
+    """TOML text of the parameters: one ``key = value  # unit`` line per field.
+
+    ``extra`` adds tables (e.g. provenance, standard errors) after the keys;
+    values are numbers, strings or booleans.
+    """
+    lines = []
+    if comment:
+        lines += [f"# {c}" for c in comment.splitlines()]
+    lines.append(f'name = "{params.name}"')
+    for key in TOML_KEYS:
+        unit, meaning, _ = FIELD_INFO[key]
+        lines.append(f"{key} = {getattr(params, key)!r}  # {unit}, {meaning}")
+    for table, values in (extra or {}).items():
+        lines.append("")
+        lines.append(f"[{table}]")
+        for k, v in values.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float, np.floating, np.integer)):
+        x = float(v)
+        if math.isfinite(x):
+            return repr(x)
+        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{s}"'
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write a file so that readers never see it half-written (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save(params: RigParams, path: str | os.PathLike, **kwargs) -> None:
+    """Write ``params`` as TOML (see :func:`to_toml`), atomically."""
+    atomic_write_text(path, to_toml(params, **kwargs))
+
+
+def from_mapping(data: dict, *, source: str = "<mapping>",
+                 base: RigParams | None = None) -> RigParams:
+    """RigParams from a dict of TOML keys; missing keys come from ``base``.
+
+    Without ``base`` every geometric and inertial key is required.
+    """
+    known = set(TOML_KEYS) | {"name"}
+    values = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            continue  # tables (provenance, statistics) are not parameters
+        if key not in known:
+            raise ConfigError(f"{source}: unknown parameter key {key!r}")
+        values[key] = value
+    if base is not None:
+        merged = base.as_dict() | {"name": base.name}
+        merged.update(values)
+        values = merged
+    missing = [k for k in ("l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda")
+               if k not in values]
+    if missing:
+        raise ConfigError(f"{source}: missing parameter key(s) {missing}")
+    try:
+        return RigParams(**values)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load(path: str | os.PathLike, *, base: RigParams | None = None) -> RigParams:
+    """Read a parameter file written by :func:`save` (or by hand).
+
+    Raises ConfigError naming the file and the key on any problem.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: parameter file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return from_mapping(data, source=str(path), base=base)
+
+
+def resolve(spec: str | os.PathLike | RigParams) -> RigParams:
+    """A preset name, a TOML path or a RigParams -> RigParams (for CLIs)."""
+    if isinstance(spec, RigParams):
+        return spec
+    s = str(spec)
+    if s in PRESETS:
+        return preset(s)
+    return load(s)
