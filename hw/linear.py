@@ -8,7 +8,7 @@ Vs = Vs0), in the report's input coordinates ``u = [Vs_tilde, Vd]``
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import control
@@ -24,7 +24,7 @@ REPORT3_STATES = (model.State.P, model.State.P_DOT, model.State.E_DOT)  # eq. (1
 REPORT6_STATES = tuple(range(6))  # eq. (23a)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _jacobians(motor_lag: bool) -> ca.Function:
     f = model.dynamics(motor_lag)
     nx = model.nx_of(motor_lag)

@@ -122,7 +122,7 @@ def save(log: Log, path: str | os.PathLike) -> None:
         w.writerow(["t"] + names)
         w.writerow(["s"] + [log.units.get(n, "") for n in names])
         for i in range(log.n):
-            w.writerow([repr(log.t[i])] + [repr(log.signals[n][i]) for n in names])
+            w.writerow([repr(float(log.t[i]))] + [repr(float(log.signals[n][i])) for n in names])
         _atomic_bytes(path, out.getvalue().encode())
     else:
         raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")

@@ -27,7 +27,7 @@ FMU C code) is derived from :func:`dynamics`.
 from __future__ import annotations
 
 from enum import IntEnum
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -140,7 +140,7 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
     return ca.vertcat(*out)
 
 
-@lru_cache(maxsize=None)
+@cache
 def dynamics(motor_lag: bool = False) -> ca.Function:
     """The named CasADi function ``heli_rhs(x, u, theta, d) -> xdot``.
 
@@ -167,7 +167,7 @@ def rk4_expr(f: ca.Function, x, u, theta, d, h, substeps: int = 1):
     return x
 
 
-@lru_cache(maxsize=None)
+@cache
 def rk4_step(motor_lag: bool = False, substeps: int = 1) -> ca.Function:
     """``heli_rk4(x, u, theta, d, h) -> x_next``: one fixed RK4 step of :func:`dynamics`."""
     nx = nx_of(motor_lag)
@@ -181,7 +181,7 @@ def rk4_step(motor_lag: bool = False, substeps: int = 1) -> ca.Function:
                        ["x_next"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def encoders() -> ca.Function:
     """``heli_encoders(x, theta) -> [p, e_enc, lambda]``, e_enc = e - e_offset (rad)."""
     x = ca.SX.sym("x", 6)

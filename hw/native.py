@@ -42,7 +42,8 @@ def c_compiler() -> str:
 def generate_c(f: ca.Function) -> str:
     """C source of ``f`` (and its work-size helpers), as CasADi generates it."""
     with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False, "casadi_int": "long long int"})
+        opts = {"with_header": False, "casadi_int": "long long int"}
+        cg = ca.CodeGenerator(f"{f.name()}.c", opts)
         cg.add(f)
         cg.generate(tmp + os.sep)
         return Path(tmp, f"{f.name()}.c").read_text()

@@ -113,7 +113,10 @@ class RigParams:
     # -- derived constants (eq. 4-7) -------------------------------------------------
     @property
     def gravity_torque(self) -> float:
-        """Net gravity torque about the elevation axis at e = 0, N m (eq. 2b): m_c g l_c - 2 m_p g l_h."""
+        """Net gravity torque about the elevation axis at e = 0, N m (eq. 2b).
+
+        m_c g l_c - 2 m_p g l_h; negative, since the head outweighs the counterweight.
+        """
         return self.g * (self.m_c * self.l_c - 2.0 * self.m_p * self.l_h)
 
     @property
@@ -204,7 +207,7 @@ def _geometry_preset(name: str, l_c: float, m_p: float, hover_vs: float,
                      e_offset: float) -> RigParams:
     geo = dict(l_c=l_c, l_h=0.66, l_p=0.175, m_p=m_p, m_c=1.92)
     j_p, j_e, j_l = point_mass_inertias(**geo)
-    kf = kf_from_hover(hover_vs, **geo)
+    kf = kf_from_hover(hover_vs, l_c=l_c, l_h=geo["l_h"], m_p=m_p, m_c=geo["m_c"])
     return RigParams(**geo, Kf=kf, J_p=j_p, J_e=j_e, J_lambda=j_l, e_offset=e_offset, name=name)
 
 

@@ -13,10 +13,9 @@ rate filter; anything else (MPC, Kalman filter) runs in the Python loop.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from functools import lru_cache
+from functools import cache
 from typing import Protocol, runtime_checkable
 
 import casadi as ca
@@ -127,39 +126,53 @@ class ImuSensor(Protocol):
 # --- sensors ------------------------------------------------------------------------
 
 def rate_filter_coeffs(dt: float = PLANT_DT, wc: float = RATE_FILTER_WC) -> tuple[float, float]:
-    """(a, wc): z+ = a z + (1 - a) theta, rate = wc (theta - z).
+    """(c, wc) of the rate filter wc s / (s + wc), discretized by the trapezoidal rule.
 
-    Exact ZOH discretization of z' = wc (theta - z), rate = z', i.e. the
-    transfer function wc s / (s + wc) from angle to rate.
+    State per axis: the filter's low-passed angle z and the previous angle.
+    z_k = ((1 - c) z_{k-1} + c (theta_{k-1} + theta_k)) / (1 + c), c = wc dt / 2;
+    rate_k = wc (theta_k - z_k). Tustin keeps the ramp gain exactly 1 (a ZOH
+    version reads a 1 rad/s ramp as 1.05 rad/s at 2 ms).
     """
-    return math.exp(-wc * dt), wc
+    return wc * dt / 2.0, wc
 
 
-def _meas_expr(x, zf, theta, a, wc):
-    """Encoder measurement (6,) and next filter state (3,) (CasADi)."""
+def filter_init(angles: np.ndarray) -> np.ndarray:
+    """Rate-filter state (6,) of a rig at rest at the encoder ``angles`` (3,)."""
+    angles = np.asarray(angles, dtype=float)
+    return np.concatenate([angles, angles])
+
+
+def _meas_expr(x, zf, theta, c, wc):
+    """Encoder measurement (6,) and next filter state (6,) (CasADi)."""
     eoff = theta[model.THETA_INDEX["e_offset"]]
     ang = ca.vertcat(x[model.State.P], x[model.State.E] - eoff, x[model.State.LAMBDA])
-    rate = wc * (ang - zf)
+    z = ((1 - c) * zf[0:3] + c * (zf[3:6] + ang)) / (1 + c)
+    rate = wc * (ang - z)
     meas = ca.vertcat(ang[0], rate[0], ang[1], rate[1], ang[2], rate[2])
-    return meas, a * zf + (1 - a) * ang
+    return meas, ca.vertcat(z, ang)
+
+
+def _encoder_angles(x0: np.ndarray, plant: RigParams) -> np.ndarray:
+    return np.array([x0[model.State.P], x0[model.State.E] - plant.e_offset,
+                     x0[model.State.LAMBDA]])
 
 
 # --- compiled functions -------------------------------------------------------------
 
-@lru_cache(maxsize=None)
+@cache
 def _native_plant(motor_lag: bool) -> NativeFunction:
     return NativeFunction(model.rk4_step(motor_lag))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _native_xdot(motor_lag: bool) -> NativeFunction:
     return NativeFunction(model.dynamics(motor_lag))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _native_meas() -> NativeFunction:
     x = ca.SX.sym("x", 6)
-    zf = ca.SX.sym("zf", 3)
+    zf = ca.SX.sym("zf", 6)
     th = ca.SX.sym("theta", model.N_THETA)
     a = ca.SX.sym("a")
     wc = ca.SX.sym("wc")
@@ -167,25 +180,32 @@ def _native_meas() -> NativeFunction:
     return NativeFunction(ca.Function("heli_meas", [x, zf, th, a, wc], [meas, zn]))
 
 
-@lru_cache(maxsize=None)
-def _native_loop(motor_lag: bool, nz: int, div: int) -> NativeFunction:
-    return NativeFunction(_loop_function(motor_lag, nz, div))
+@cache
+def _native_loop(motor_lag: bool, nz: int, div: int, m: int) -> NativeFunction:
+    return NativeFunction(_loop_function(motor_lag, nz, div, m))
 
 
-def _loop_function(motor_lag: bool, nz: int, div: int) -> ca.Function:
-    """One controller period of the closed loop: controller, then div plant steps.
+#: Controller periods per native call of the compiled loop: large enough that
+#: the Python overhead per call (~5 us) is spread thin, small enough that the
+#: unrolled C code compiles in well under a second.
+LOOP_CHUNK = 25
 
-    Inputs: x (nx), zf (3), zc (nz), r (4), d (3), theta, h, a, wc and the
-    law's A, B, C, D (column-major, flattened), v0. Outputs: x+, zf+, zc+,
-    u (2, the command held) and the trajectory (div * (nx + 6)): true state
-    and measurement at each plant step before it is taken.
+
+def _loop_function(motor_lag: bool, nz: int, div: int, m: int) -> ca.Function:
+    """``m`` controller periods of the closed loop: each a controller update,
+    then ``div`` plant steps with the command held.
+
+    Inputs: x (nx), zf (6, rate-filter states), zc (nz), r (4 m), d (3 m),
+    theta, h, a, wc and the law's A, B, C, D (column-major, flattened), v0.
+    Outputs: x+, zf+, zc+, u (2 m, the commands) and the trajectory
+    (m div (nx + 6)): true state and measurement at each plant step before it.
     """
     nx = model.nx_of(motor_lag)
     x0 = ca.SX.sym("x", nx)
-    zf0 = ca.SX.sym("zf", 3)
-    zc = ca.SX.sym("zc", nz)
-    r = ca.SX.sym("r", 4)
-    d = ca.SX.sym("d", model.ND)
+    zf0 = ca.SX.sym("zf", 6)
+    zc0 = ca.SX.sym("zc", nz)
+    r = ca.SX.sym("r", 4 * m)
+    d = ca.SX.sym("d", model.ND * m)
     th = ca.SX.sym("theta", model.N_THETA)
     h, a, wc = ca.SX.sym("h"), ca.SX.sym("a"), ca.SX.sym("wc")
     A = ca.SX.sym("A", nz * nz)
@@ -195,23 +215,26 @@ def _loop_function(motor_lag: bool, nz: int, div: int) -> ca.Function:
     v0 = ca.SX.sym("v0", 2)
     Am, Bm = ca.reshape(A, nz, nz), ca.reshape(B, nz, 10)
     Cm, Dm = ca.reshape(C, 2, nz), ca.reshape(D, 2, 10)
-    meas, _ = _meas_expr(x0[:6], zf0, th, a, wc)
-    w = ca.vertcat(meas, r)
-    v = Dm @ w + v0
-    if nz:
-        v = v + Cm @ zc
-    vf, vb = model.vs_vd_to_vf_vb(v[0], v[1])
-    u = ca.vertcat(vf, vb)
-    zc_next = Am @ zc + Bm @ w if nz else zc
     f = model.dynamics(motor_lag)
-    x, zf, traj = x0, zf0, []
-    for _ in range(div):
-        meas_k, zf = _meas_expr(x[:6], zf, th, a, wc)
-        traj += [x, meas_k]
-        x = model.rk4_expr(f, x, u, th, d, h)
-    return ca.Function(f"heli_loop_{int(motor_lag)}_{nz}_{div}",
-                       [x0, zf0, zc, r, d, th, h, a, wc, A, B, C, D, v0],
-                       [x, zf, zc_next, u, ca.vertcat(*traj)])
+    x, zf, zc, traj, us = x0, zf0, zc0, [], []
+    for j in range(m):
+        meas, _ = _meas_expr(x[:6], zf, th, a, wc)
+        w = ca.vertcat(meas, r[4 * j:4 * j + 4])
+        v = Dm @ w + v0
+        if nz:
+            v = v + Cm @ zc
+            zc = Am @ zc + Bm @ w
+        vf, vb = model.vs_vd_to_vf_vb(v[0], v[1])
+        u = ca.vertcat(vf, vb)
+        us.append(u)
+        dj = d[3 * j:3 * j + 3]
+        for _ in range(div):
+            meas_k, zf = _meas_expr(x[:6], zf, th, a, wc)
+            traj += [x, meas_k]
+            x = model.rk4_expr(f, x, u, th, dj, h)
+    return ca.Function(f"heli_loop_{int(motor_lag)}_{nz}_{div}_{m}",
+                       [x0, zf0, zc0, r, d, th, h, a, wc, A, B, C, D, v0],
+                       [x, zf, zc, ca.vertcat(*us), ca.vertcat(*traj)])
 
 
 # --- open loop ----------------------------------------------------------------------
@@ -330,34 +353,41 @@ def run(plant: RigParams, controller: Controller, cfg: RunConfig,
 
 def _run_compiled(plant, law: LinearLaw, div, x0, refs, dist, lag):
     nz = law.A.shape[0]
-    nf = _native_loop(lag, nz, div)
-    (xb, zfb, zcb, rb, db, thb, hb, ab, wcb, Ab, Bb, Cb, Db, v0b) = nf.inputs
-    ox, ozf, ozc, ou, otraj = nf.outputs
-    a, wc = rate_filter_coeffs()
-    thb[:] = model.theta_of(plant)
-    hb[0], ab[0], wcb[0] = PLANT_DT, a, wc
-    for buf, mat in ((Ab, law.A), (Bb, law.B), (Cb, law.C), (Db, law.D)):
-        buf[:] = np.asarray(mat, float).reshape(-1, order="F")
-    v0b[:] = law.v0
-    xb[:] = x0
-    zfb[:] = [x0[model.State.P], x0[model.State.E] - plant.e_offset, x0[model.State.LAMBDA]]
-    zcb[:] = 0.0
     n = refs.shape[0]
     nx = x0.size
-    blocks = np.empty((n // div, otraj.size))
-    us = np.empty((n // div, 2))
-    for j in range(n // div):
-        k = j * div
-        rb[:] = refs[k]
-        db[:] = dist[k]
-        nf.call()
-        blocks[j] = otraj
-        us[j] = ou
-        xb[:] = ox
-        zfb[:] = ozf
-        zcb[:] = ozc
-    traj = blocks.reshape(n, nx + 6)
-    return traj[:, :nx], traj[:, nx:], np.repeat(us, div, axis=0)
+    periods = n // div
+    xs = np.empty((n, nx))
+    meas = np.empty((n, 6))
+    us = np.empty((periods, 2))
+    a, wc = rate_filter_coeffs()
+    state = (x0.copy(), filter_init(_encoder_angles(x0, plant)), np.zeros(nz))
+    j = 0
+    for m in (LOOP_CHUNK, 1):
+        if periods - j < m:
+            continue
+        nf = _native_loop(lag, nz, div, m)
+        (xb, zfb, zcb, rb, db, thb, hb, ab, wcb, Ab, Bb, Cb, Db, v0b) = nf.inputs
+        ox, ozf, ozc, ou, otraj = nf.outputs
+        thb[:] = model.theta_of(plant)
+        hb[0], ab[0], wcb[0] = PLANT_DT, a, wc
+        for buf, mat in ((Ab, law.A), (Bb, law.B), (Cb, law.C), (Db, law.D)):
+            buf[:] = np.asarray(mat, float).reshape(-1, order="F")
+        v0b[:] = law.v0
+        xb[:], zfb[:], zcb[:] = state
+        ks = np.arange(m) * div
+        while periods - j >= m:
+            k0 = j * div
+            rb[:] = refs[k0 + ks].reshape(-1)
+            db[:] = dist[k0 + ks].reshape(-1)
+            nf.call()
+            tr = otraj.reshape(m * div, nx + 6)
+            xs[k0:k0 + m * div] = tr[:, :nx]
+            meas[k0:k0 + m * div] = tr[:, nx:]
+            us[j:j + m] = ou.reshape(m, 2)
+            xb[:], zfb[:], zcb[:] = ox, ozf, ozc
+            j += m
+        state = (xb.copy(), zfb.copy(), zcb.copy())
+    return xs, meas, np.repeat(us, div, axis=0)
 
 
 def _run_python(plant, controller, cdiv, x0, refs, dist, lag, estimator, imu, seed):
@@ -389,7 +419,7 @@ def _run_python(plant, controller, cdiv, x0, refs, dist, lag, estimator, imu, se
     xhat_log = np.full((n, 6), np.nan)
     imu_log = np.full((n, len(imu.names)), np.nan) if imu is not None else None
     xb[:] = x0
-    mzf[:] = [x0[model.State.P], x0[model.State.E] - plant.e_offset, x0[model.State.LAMBDA]]
+    mzf[:] = filter_init(_encoder_angles(x0, plant))
     u = model.hover_input(plant)
     ub[:] = u
     x_hat = np.zeros(6)

@@ -1,0 +1,97 @@
+"""The one model: RK4 against solve_ivp, against the linear model, and its terms."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from hw import linear, model, sim
+
+
+def _rich(report):
+    # every optional term switched on, so the comparison exercises all of them
+    return report.with_(d_p=0.004, d_e=0.05, d_lambda=0.05, tau_m=0.12, k_pitch=0.02,
+                        c_p=0.002, c_e=0.01, c_lambda=0.01)
+
+
+@pytest.mark.parametrize("lagged", [False, True])
+def test_rk4_matches_solve_ivp_over_10s(report, rng, lagged):
+    p = _rich(report) if lagged else report.with_(d_p=0.004, k_pitch=0.02)
+    lag = model.has_lag(p)
+    f = model.dynamics(lag)
+    th = model.theta_of(p)
+    # piecewise-constant inputs held for 0.1 s, some beyond the clamp
+    n_seg, per = 100, 50
+    vd = rng.uniform(-1.5, 1.5, n_seg)
+    vs = p.Vs0 + rng.uniform(-1.0, 1.0, n_seg)
+    vs[::17] = 12.0  # Vf, Vb = 6 V: clamped to 5 V
+    u_seg = np.column_stack(model.vs_vd_to_vf_vb(vs, vd))
+    u = np.repeat(u_seg, per, axis=0)
+    x0 = model.hover_state(p)
+    xs = sim.simulate_inputs(p, x0, u)
+    x = x0.copy()
+    zero_d = np.zeros(3)
+    for k in range(n_seg):
+        sol = solve_ivp(lambda t, y, uk=u_seg[k]: np.array(f(y, uk, th, zero_d)).ravel(),
+                        (0, per * sim.PLANT_DT), x, method="DOP853", rtol=1e-12, atol=1e-13)
+        x = sol.y[:, -1]
+        # RK4 at 2 ms has a global error ~h^4 ~ 1e-11 rad here; 1e-8 is the requirement
+        np.testing.assert_allclose(xs[(k + 1) * per], x, atol=1e-8, rtol=0)
+
+
+def test_nonlinear_matches_linear_near_hover(report, rng):
+    sysd = linear.discretize(linear.linearize(report, "report6"), sim.PLANT_DT)
+    n = 1000  # 2 s
+    w = np.column_stack([0.05 * np.sin(np.arange(n) * 0.01), 0.02 * np.cos(np.arange(n) * 0.013)])
+    u = np.column_stack(model.vs_vd_to_vf_vb(report.Vs0 + w[:, 0], w[:, 1]))
+    xs = sim.simulate_inputs(report, model.hover_state(report), u)
+    xl = np.zeros(6)
+    xl_traj = [xl]
+    for k in range(n):
+        xl = sysd.A @ xl + sysd.B @ w[k]
+        xl_traj.append(xl)
+    xl_traj = np.array(xl_traj)
+    scale = np.max(np.abs(xl_traj), axis=0)
+    # second-order terms (Vs_tilde p in eq. 6, cos p) are ~1 % of the motion here
+    np.testing.assert_array_less(np.max(np.abs(xs - xl_traj), axis=0), 0.02 * scale + 1e-9)
+
+
+def test_hover_is_an_equilibrium(report):
+    p = _rich(report)
+    f = model.dynamics(True)
+    xdot = np.array(f(model.hover_state(p), model.hover_input(p), model.theta_of(p),
+                      np.zeros(3))).ravel()
+    np.testing.assert_allclose(xdot, 0.0, atol=1e-12)  # eq. (7a) balances eq. (2b)
+
+
+def test_clamp_limits_each_motor(report):
+    f = model.dynamics(False)
+    th = model.theta_of(report)
+    x = model.hover_state(report)
+    a = np.array(f(x, [5.0, 5.0], th, np.zeros(3))).ravel()
+    b = np.array(f(x, [9.0, 40.0], th, np.zeros(3))).ravel()
+    np.testing.assert_allclose(a, b, atol=0)  # both motors at the 5 V clamp
+
+
+def test_terms_have_the_documented_signs(report):
+    f = model.dynamics(False)
+    x = np.array([0.3, 0.5, 0.0, -0.4, 0.0, 0.2])
+    base = report.with_()
+    hov = model.hover_input(base)
+    x0 = np.array(f(x, hov, model.theta_of(base), np.zeros(3))).ravel()
+    # restoring torque pulls the pitch back, friction opposes every rate
+    xr = np.array(f(x, hov, model.theta_of(base.with_(k_pitch=0.05)), np.zeros(3))).ravel()
+    assert xr[1] < x0[1]
+    xc = np.array(f(x, hov, model.theta_of(base.with_(c_p=0.01, c_e=0.01, c_lambda=0.01)),
+                    np.zeros(3))).ravel()
+    assert xc[1] < x0[1] and xc[3] > x0[3] and xc[5] < x0[5]
+    # the disturbance torque enters each axis through its inertia
+    xd = np.array(f(x, hov, model.theta_of(base), [0.1, 0.0, 0.0])).ravel()
+    assert xd[1] - x0[1] == pytest.approx(0.1 / base.J_p)
+
+
+def test_encoder_offset(report):
+    y = np.array(model.encoders()(model.rest_state(report, e_encoder=0.0),
+                                  model.theta_of(report))).ravel()
+    assert y[1] == pytest.approx(0.0)  # at rest on the table the encoder reads 0
+    x = model.rest_state(report, e_encoder=0.0)
+    assert x[model.State.E] == pytest.approx(report.e_offset)  # true = enc + e_offset
