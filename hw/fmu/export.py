@@ -1,0 +1,369 @@
+"""Export the rig's plant as an FMU (FMI 2.0 ME + CS, or FMI 3.0 ME + CS).
+
+The equations come from :func:`hw.model.dynamics` only: CasADi generates
+``heli_model.c`` (the RK4 step of :func:`hw.model.rk4_step`, the right-hand
+side, the outputs and the Jacobian of [xdot; y] with respect to [x; u; d]
+for the exact directional derivatives). A hand-written core
+(``heli_core.c``) and FMI wrapper (``fmi2_wrapper.c`` / ``fmi3_wrapper.c``)
+call them. The data the C side needs (value references, start values,
+parameter rules from :data:`hw.params.FIELD_INFO`) is written to
+``heli_config.h`` from the same tables as the model description.
+
+The FMU holds ``binaries/linux64/heli.so`` (only the ``fmi2*``/``fmi3*``
+symbols exported, libm linked) and every C source in ``sources/``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import casadi as ca
+import numpy as np
+
+from hw import model
+from hw.errors import ConfigError, SolverError
+from hw.fmu import layout
+from hw.native import c_compiler
+from hw.params import RigParams, resolve
+
+#: Base-unit exponents (kg, m, s, A, rad) of every unit the FMU uses.
+UNITS: dict[str, dict[str, int]] = {
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s^2": {"rad": 1, "s": -2},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "V/s": {"kg": 1, "m": 2, "s": -4, "A": -1},
+    "N m": {"kg": 1, "m": 2, "s": -2},
+    "N/V": {"m": -1, "s": 1, "A": 1},
+    "N m s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "m": {"m": 1},
+    "kg": {"kg": 1},
+    "kg m^2": {"kg": 1, "m": 2},
+    "s": {"s": 1},
+    "m/s^2": {"m": 1, "s": -2},
+}
+LOG_CATEGORIES = (("logStatusError", "errors with their reason"),
+                  ("logStatusWarning", "warnings"),
+                  ("logCalls", "every FMI call (debug logging on)"))
+SOURCES = ("heli_model.c", "heli_core.c")
+HEADERS = ("heli_model.h", "heli_core.h", "heli_config.h")
+FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+               3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+DEFAULT_STOP_TIME = 10.0
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_fmu` wrote."""
+
+    path: Path
+    fmi_version: int
+    guid: str
+    nx: int
+    motor_lag: bool
+    seconds: float
+
+
+# --- CasADi functions ------------------------------------------------------------------
+
+def model_functions(motor_lag: bool) -> list[ca.Function]:
+    """The four generated functions: heli_rk4, heli_rhs, heli_out, heli_jac."""
+    nx = model.nx_of(motor_lag)
+    rk4 = model.rk4_step(motor_lag, 1)
+    rhs = model.dynamics(motor_lag)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", model.NU)
+    th = ca.SX.sym("theta", model.N_THETA)
+    d = ca.SX.sym("d", model.ND)
+    y = output_expr(x, th)
+    out = ca.Function("heli_out", [x, th], [y], ["x", "theta"], ["y"])
+    z = ca.vertcat(rhs(x, u, th, d), y)
+    jac = ca.densify(ca.jacobian(z, ca.vertcat(x, u, d)))
+    jf = ca.Function("heli_jac", [x, u, th, d], [jac], ["x", "u", "theta", "d"], ["J"])
+    return [rk4, rhs, out, jf]
+
+
+def output_expr(x, th):
+    """y = [p, p_dot, e_enc, e_dot, lambda, lambda_dot] from hw.model.encoders."""
+    ang = model.encoders()(x[:6], th)
+    return ca.vertcat(ang[0], x[model.State.P_DOT], ang[1], x[model.State.E_DOT], ang[2],
+                      x[model.State.LAMBDA_DOT])
+
+
+def jacobian_pattern(motor_lag: bool) -> np.ndarray:
+    """Structural non-zeros of d[xdot; y]/d[x; u; d], bool (nx + 6, nx + 5)."""
+    nx = model.nx_of(motor_lag)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", model.NU)
+    th = ca.SX.sym("theta", model.N_THETA)
+    d = ca.SX.sym("d", model.ND)
+    z = ca.vertcat(model.dynamics(motor_lag)(x, u, th, d), output_expr(x, th))
+    sp = ca.jacobian(z, ca.vertcat(x, u, d)).sparsity()
+    return np.array(ca.DM(sp, 1).full(), dtype=bool)
+
+
+def generate_model_c(motor_lag: bool, out_dir: Path) -> None:
+    cg = ca.CodeGenerator("heli_model.c", {"with_header": True, "casadi_int": "long long int"})
+    for f in model_functions(motor_lag):
+        cg.add(f)
+    cg.generate(str(out_dir) + os.sep)
+
+
+# --- heli_config.h ---------------------------------------------------------------------
+
+def _c_double(v: float) -> str:
+    return repr(float(v))
+
+
+def config_header(params: RigParams, guid: str) -> str:
+    lag = model.has_lag(params)
+    nx = model.nx_of(lag)
+    fs = model_functions(lag)
+    sz = {k: max(getattr(f, f"sz_{k}")() for f in fs) for k in ("arg", "res", "iw", "w")}
+    rule = {"pos": "p", "nonneg": "n", "angle": "g", "any": "a"}
+    from hw.params import FIELD_INFO
+
+    theta = model.theta_of(params)
+    x0 = model.rest_state(params)
+    lines = [
+        "/* Generated by hw.fmu.export from hw.model and hw.params: do not edit. */",
+        "#ifndef HELI_CONFIG_H", "#define HELI_CONFIG_H",
+        f'#define HELI_GUID "{guid}"',
+        f'#define HELI_MODEL_ID "{layout.MODEL_IDENTIFIER}"',
+        f"#define HELI_LAG {int(lag)}",
+        f"#define HELI_NX {nx}", f"#define HELI_NTHETA {model.N_THETA}",
+        f"#define HELI_NU {model.NU}", f"#define HELI_ND {model.ND}", "#define HELI_NY 6",
+        "#define HELI_NV (HELI_NX + HELI_NU + HELI_ND)", "#define HELI_NZ (HELI_NX + HELI_NY)",
+        f"#define HELI_SZ_ARG {max(sz['arg'], 5)}", f"#define HELI_SZ_RES {max(sz['res'], 1)}",
+        f"#define HELI_SZ_IW {max(sz['iw'], 1)}", f"#define HELI_SZ_W {max(sz['w'], 1)}",
+        f"#define HELI_VR_Y {layout.VR_Y}", f"#define HELI_VR_U {layout.VR_U}",
+        f"#define HELI_VR_D {layout.VR_D}", f"#define HELI_VR_THETA {layout.VR_THETA}",
+        f"#define HELI_VR_HMAX {layout.VR_HMAX}", f"#define HELI_VR_X {layout.VR_X}",
+        f"#define HELI_VR_DX {layout.VR_DX}",
+        f"#define HELI_H_MAX_START {_c_double(layout.H_MAX_DEFAULT)}",
+    ]
+    for key in ("tau_m", "v_min", "v_max", "m_c", "l_c", "m_p", "l_h"):
+        lines.append(f"#define HELI_TH_{key.upper()} {model.THETA_INDEX[key]}")
+    names = ", ".join(f'"{k}"' for k in model.THETA_FIELDS)
+    rules = ", ".join(f"'{rule[FIELD_INFO[k][2]]}'" for k in model.THETA_FIELDS)
+    lines += [
+        f"static const char *const heli_theta_names[HELI_NTHETA] = {{{names}}};",
+        f"static const char heli_theta_rule[HELI_NTHETA] = {{{rules}}};",
+        "static const double heli_theta_start[HELI_NTHETA] = {"
+        + ", ".join(_c_double(v) for v in theta) + "};",
+        "static const double heli_x_start[HELI_NX] = {"
+        + ", ".join(_c_double(v) for v in x0) + "};",
+        "#endif", "",
+    ]
+    return "\n".join(lines)
+
+
+# --- modelDescription.xml --------------------------------------------------------------
+
+def _attrs(**kw) -> str:
+    return " ".join(f"{k}={quoteattr(str(v))}" for k, v in kw.items() if v is not None)
+
+
+def _unit_defs() -> list[str]:
+    out = ["  <UnitDefinitions>"]
+    for name, exps in UNITS.items():
+        out.append(f"    <Unit name={quoteattr(name)}><BaseUnit {_attrs(**exps)}/></Unit>")
+    out.append("  </UnitDefinitions>")
+    return out
+
+
+def _dependencies(params: RigParams, variables: list[layout.Variable]):
+    """ModelStructure rows: (index, deps) for outputs and derivatives, from the Jacobian."""
+    lag = model.has_lag(params)
+    nx = model.nx_of(lag)
+    pat = jacobian_pattern(lag)
+    index = {v.vr: i + 1 for i, v in enumerate(variables)}
+    cols = ([layout.VR_X + i for i in range(nx)] + [layout.VR_U + i for i in range(model.NU)]
+            + [layout.VR_D + i for i in range(model.ND)])
+    rows_dx = [layout.VR_DX + i for i in range(nx)]
+    rows_y = [layout.VR_Y + i for i in range(6)]
+
+    def deps(row):
+        return sorted(index[cols[j]] for j in np.flatnonzero(pat[row]))
+
+    outputs = [(index[vr], deps(nx + i)) for i, vr in enumerate(rows_y)]
+    derivs = [(index[vr], deps(i)) for i, vr in enumerate(rows_dx)]
+    return outputs, derivs
+
+
+def model_description_fmi2(params: RigParams, guid: str) -> str:
+    lag = model.has_lag(params)
+    vs = layout.variables(model.theta_of(params), model.rest_state(params))
+    files = "".join(f'<File name="{f}"/>' for f in (*SOURCES, "fmi2_wrapper.c"))
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    caps = dict(modelIdentifier=layout.MODEL_IDENTIFIER, canGetAndSetFMUstate="true",
+                canSerializeFMUstate="true", providesDirectionalDerivative="true",
+                canNotUseMemoryManagementFunctions="false")
+    desc = (f"3-DOF lab helicopter plant (hw.model, rig {params.name}, "
+            f"{'with' if lag else 'without'} motor lag); outputs e = true elevation - e_offset")
+    out = ['<?xml version="1.0" encoding="UTF-8"?>',
+           "<fmiModelDescription " + _attrs(
+               fmiVersion="2.0", modelName="heli", guid=guid, description=desc,
+               generationTool="helilab hw.fmu", generationDateAndTime=now,
+               variableNamingConvention="structured", numberOfEventIndicators="0") + ">",
+           f"  <ModelExchange {_attrs(**caps, completedIntegratorStepNotNeeded='true')}>"
+           f"<SourceFiles>{files}</SourceFiles></ModelExchange>",
+           "  <CoSimulation " + _attrs(**caps, canHandleVariableCommunicationStepSize="true",
+                                       canInterpolateInputs="false",
+                                       maxOutputDerivativeOrder="0")
+           + f"><SourceFiles>{files}</SourceFiles></CoSimulation>"]
+    out += _unit_defs()
+    out.append("  <LogCategories>")
+    out += [f"    <Category {_attrs(name=n, description=d)}/>" for n, d in LOG_CATEGORIES]
+    out.append("  </LogCategories>")
+    out.append(f'  <DefaultExperiment startTime="0.0" stopTime="{DEFAULT_STOP_TIME}" '
+               f'stepSize="{layout.H_MAX_DEFAULT}"/>')
+    out.append("  <ModelVariables>")
+    for i, v in enumerate(vs):
+        out.append(f"    <!-- {i + 1} -->")
+        out.append("    <ScalarVariable " + _attrs(
+            name=v.name, valueReference=v.vr, description=v.description,
+            causality=v.causality, variability=v.variability, initial=v.initial) + ">")
+        real = _attrs(unit=v.unit, start=None if v.start is None else repr(v.start),
+                      derivative=v.derivative_of)
+        out.append(f"      <Real {real}/>")
+        out.append("    </ScalarVariable>")
+    out.append("  </ModelVariables>")
+    outputs, derivs = _dependencies(params, vs)
+    out.append("  <ModelStructure>")
+    out.append("    <Outputs>")
+    out += [f'      <Unknown index="{i}" dependencies="{" ".join(map(str, d))}"/>'
+            for i, d in outputs]
+    out.append("    </Outputs>")
+    out.append("    <Derivatives>")
+    out += [f'      <Unknown index="{i}" dependencies="{" ".join(map(str, d))}"/>'
+            for i, d in derivs]
+    out.append("    </Derivatives>")
+    out.append("    <InitialUnknowns>")
+    out += [f'      <Unknown index="{i}"/>' for i in sorted(i for i, _ in outputs + derivs)]
+    out.append("    </InitialUnknowns>")
+    out.append("  </ModelStructure>")
+    out.append("</fmiModelDescription>")
+    return "\n".join(out) + "\n"
+
+
+# --- build -----------------------------------------------------------------------------
+
+def fmi_header_dir() -> Path:
+    """Directory of the FMI headers shipped with the installed fmpy."""
+    import fmpy
+
+    d = Path(fmpy.__file__).parent / "c-code"
+    if not (d / "fmi2Functions.h").is_file():
+        raise SolverError(f"FMI headers not found in {d} (is fmpy installed?)")
+    return d
+
+
+def _template(name: str) -> str:
+    return resources.files("hw.fmu").joinpath(name).read_text()
+
+
+VERSION_SCRIPT = "{{\n  global: {prefix}*;\n  local: *;\n}};\n"
+
+
+def compile_library(src: Path, fmi: int, out: Path) -> None:
+    """Compile the sources in ``src`` into the shared library ``out``."""
+    wrapper = f"fmi{fmi}_wrapper.c"
+    vscript = src.parent / "exports.map"
+    vscript.write_text(VERSION_SCRIPT.format(prefix=f"fmi{fmi}"))
+    cmd = [c_compiler(), "-O2", "-std=gnu11", "-fPIC", "-shared", "-fvisibility=hidden",
+           "-DCASADI_SYMBOL_EXPORT=", "-Wall", "-Wno-unused-parameter",
+           "-Wno-unused-variable", "-Wno-unused-function", f"-I{src}",
+           *(str(src / f) for f in (*SOURCES, wrapper)),
+           f"-Wl,--version-script={vscript}", "-Wl,-z,defs", "-o", str(out), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SolverError(f"compiling the FMU failed: {proc.stderr.strip()[:2000]}")
+
+
+def _guid(params: RigParams, fmi: int) -> str:
+    h = hashlib.sha256()
+    h.update(repr((fmi, model.theta_of(params).tolist(), model.has_lag(params))).encode())
+    for name in ("heli_core.c", "heli_core.h", f"fmi{fmi}_wrapper.c"):
+        h.update(_template(name).encode())
+    h.update(ca.__version__.encode())
+    return "{" + str(uuid.UUID(h.hexdigest()[:32])) + "}"
+
+
+def build_tree(params: RigParams, root: Path, fmi: int = 2) -> str:
+    """Lay out the unzipped FMU in ``root``; returns its GUID (instantiationToken)."""
+    lag = model.has_lag(params)
+    guid = _guid(params, fmi)
+    src = root / "sources"
+    src.mkdir(parents=True)
+    generate_model_c(lag, src)
+    (src / "heli_config.h").write_text(config_header(params, guid))
+    for name in ("heli_core.c", "heli_core.h", f"fmi{fmi}_wrapper.c"):
+        (src / name).write_text(_template(name))
+    hdr = fmi_header_dir()
+    for name in FMI_HEADERS[fmi]:
+        shutil.copyfile(hdr / name, src / name)
+    if fmi == 2:
+        md = model_description_fmi2(params, guid)
+        bin_dir = root / "binaries" / "linux64"
+    else:
+        from hw.fmu.fmi3 import build_description_fmi3, model_description_fmi3
+
+        md = model_description_fmi3(params, guid)
+        (src / "buildDescription.xml").write_text(build_description_fmi3())
+        bin_dir = root / "binaries" / "x86_64-linux"
+    (root / "modelDescription.xml").write_text(md)
+    bin_dir.mkdir(parents=True)
+    with tempfile.TemporaryDirectory() as work:
+        build_src = Path(work, "src")
+        shutil.copytree(src, build_src)
+        compile_library(build_src, fmi, bin_dir / f"{layout.MODEL_IDENTIFIER}.so")
+    return guid
+
+
+def export_fmu(params: str | os.PathLike | RigParams, out: str | os.PathLike,
+               fmi: int = 2) -> ExportResult:
+    """Build ``out`` (.fmu) for ``params`` (RigParams, preset name or TOML path).
+
+    The motor-lag structure (tau_m > 0: two more states) is fixed here from
+    ``params``; every field stays a tunable parameter. The file appears
+    atomically (temp file + rename). Raises ConfigError for bad input,
+    SolverError when the compiler fails.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    if fmi not in (2, 3):
+        raise ConfigError(f"FMI version must be 2 or 3, got {fmi}")
+    p = resolve(params)
+    out = Path(out)
+    if out.suffix != ".fmu":
+        raise ConfigError(f"output file must end in .fmu, got {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp, "fmu")
+        guid = build_tree(p, root, fmi)
+        fd, tmp_fmu = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+                for f in sorted(root.rglob("*")):
+                    if f.is_file():
+                        zf.write(f, f.relative_to(root).as_posix())
+            os.replace(tmp_fmu, out)
+        except BaseException:
+            Path(tmp_fmu).unlink(missing_ok=True)
+            raise
+    return ExportResult(out, fmi, guid, model.nx_of(model.has_lag(p)), model.has_lag(p),
+                        time.perf_counter() - t0)

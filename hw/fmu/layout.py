@@ -1,0 +1,122 @@
+"""The FMU's variables: names, value references, units, causality.
+
+One table shared by the exporter (modelDescription.xml, heli_config.h), the
+checker and :mod:`hw.fmuplant`, so the value references are written once.
+
+Value references::
+
+    0-5      outputs   p, p_dot, e, e_dot, lambda, lambda_dot  (e = e_true - e_offset)
+    10-11    inputs    Vf, Vb  (commanded; clamped to [v_min, v_max] inside the model)
+    20-22    inputs    tau_p, tau_e, tau_lambda  (disturbance torques, N m)
+    100-120  parameters, every RigParams field in hw.model.THETA_FIELDS order
+    199      parameter h_max, the largest RK4 sub-step inside doStep
+    200-207  states x_p ... x_lambda_dot (, x_vf, x_vb): true angles and rates
+    300-307  their derivatives der(x_...)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from hw import model
+from hw.params import FIELD_INFO
+
+MODEL_IDENTIFIER = "heli"
+
+VR_Y = 0
+VR_U = 10
+VR_D = 20
+VR_THETA = 100
+VR_HMAX = 199
+VR_X = 200
+VR_DX = 300
+
+#: Default largest RK4 sub-step in doStep: the Python simulator's step.
+H_MAX_DEFAULT = 0.002
+
+
+class Out(IntEnum):
+    """Index of each output (value reference VR_Y + index)."""
+
+    P = 0
+    P_DOT = 1
+    E = 2  # encoder elevation e_true - e_offset
+    E_DOT = 3
+    LAMBDA = 4
+    LAMBDA_DOT = 5
+
+
+OUTPUTS = (
+    ("p", "rad", "pitch angle"),
+    ("p_dot", "rad/s", "pitch rate"),
+    ("e", "rad", "encoder elevation: true elevation x_e minus e_offset"),
+    ("e_dot", "rad/s", "elevation rate"),
+    ("lambda", "rad", "travel angle"),
+    ("lambda_dot", "rad/s", "travel rate"),
+)
+INPUTS = (
+    ("Vf", "V", "commanded front motor voltage (clamped to [v_min, v_max])"),
+    ("Vb", "V", "commanded back motor voltage (clamped to [v_min, v_max])"),
+)
+DISTURBANCES = (
+    ("tau_p", "N m", "external disturbance torque about the pitch axis"),
+    ("tau_e", "N m", "external disturbance torque about the elevation axis"),
+    ("tau_lambda", "N m", "external disturbance torque about the travel axis"),
+)
+STATE_MEANING = ("true pitch", "true pitch rate", "true elevation", "true elevation rate",
+                 "travel", "travel rate", "effective front motor voltage (lag state)",
+                 "effective back motor voltage (lag state)")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One scalar variable of the FMU."""
+
+    name: str
+    vr: int
+    causality: str  # output | input | parameter | local
+    variability: str  # continuous | tunable | fixed
+    unit: str
+    description: str
+    start: float | None = None
+    initial: str | None = None  # exact | calculated | None (default)
+    derivative_of: int | None = None  # 1-based index of the state
+
+
+def state_names(nx: int) -> list[str]:
+    return [f"x_{model.STATE_NAMES[i]}" for i in range(nx)]
+
+
+def variables(theta_start, x_start, h_max: float = H_MAX_DEFAULT) -> list[Variable]:
+    """Every variable in modelDescription order (the 1-based index is position + 1)."""
+    nx = len(x_start)
+    out: list[Variable] = []
+    for i, (nm, unit, desc) in enumerate(OUTPUTS):
+        out.append(Variable(nm, VR_Y + i, "output", "continuous", unit, desc,
+                            initial="calculated"))
+    for i, (nm, unit, desc) in enumerate(INPUTS):
+        out.append(Variable(nm, VR_U + i, "input", "continuous", unit, desc, start=0.0))
+    for i, (nm, unit, desc) in enumerate(DISTURBANCES):
+        out.append(Variable(nm, VR_D + i, "input", "continuous", unit, desc, start=0.0))
+    for i, key in enumerate(model.THETA_FIELDS):
+        unit, meaning, rule = FIELD_INFO[key]
+        note = {"pos": " (> 0)", "nonneg": " (>= 0)", "angle": " (|x| < pi/2)"}.get(rule, "")
+        if key == "tau_m":
+            note += "; the lag structure is fixed at export"
+        out.append(Variable(key, VR_THETA + i, "parameter", "tunable", unit, meaning + note,
+                            start=float(theta_start[i]), initial="exact"))
+    out.append(Variable("h_max", VR_HMAX, "parameter", "fixed", "s",
+                        "largest RK4 sub-step inside doStep (> 0)", start=float(h_max),
+                        initial="exact"))
+    first_state = len(out) + 1
+    for i, nm in enumerate(state_names(nx)):
+        out.append(Variable(nm, VR_X + i, "local", "continuous", model.STATE_UNITS[i],
+                            f"state: {STATE_MEANING[i]} (settable initial value)",
+                            start=float(x_start[i]), initial="exact"))
+    for i, nm in enumerate(state_names(nx)):
+        unit = model.STATE_UNITS[i] + "/s" if model.STATE_UNITS[i] != "rad/s" else "rad/s^2"
+        out.append(Variable(f"der({nm})", VR_DX + i, "local", "continuous", unit,
+                            f"time derivative of {nm}", initial="calculated",
+                            derivative_of=first_state + i))
+    return out
