@@ -60,7 +60,8 @@ def main() -> None:
     naive = best_of(lambda: naive_loop(plant, ctrl, short), 1) * DURATION / short
     print(f"closed-loop LQR, {DURATION:.0f} s at 500 Hz ({int(DURATION / sim.PLANT_DT)} steps)")
     print(f"  first run incl. compile   : {first:8.3f} s")
-    print(f"  helilab compiled loop     : {compiled:8.4f} s  = {DURATION / compiled:8.0f}x real time")
+    rt = DURATION / compiled
+    print(f"  helilab compiled loop     : {compiled:8.4f} s  = {rt:8.0f}x real time")
     print(f"  helilab Python loop       : {python:8.4f} s  = {DURATION / python:8.0f}x real time")
     print(f"  peer: casadi call per step: {naive:8.3f} s  = {DURATION / naive:8.0f}x real time "
           f"(measured on {short:.0f} s, scaled)")
