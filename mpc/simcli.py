@@ -119,8 +119,6 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--estimator", choices=ESTIMATORS, default="encoders")
     ap.add_argument("--duration", type=float, default=15.0, help="seconds (default 15)")
     ap.add_argument("--controller-dt", type=float, default=sim.PLANT_DT)
-    ap.add_argument("--start", choices=("hover", "table"), default="hover",
-                    help="start at true elevation 0 (hover) or resting on the table")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--format", choices=("npz", "csv"), default="npz")
     ap.add_argument("--out", required=True, help="output folder")
@@ -144,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
 
             estimator, imu = make_estimator(args.estimator, design, seed=args.seed)
         cfg = sim.RunConfig(duration=args.duration, references=SCENARIOS[args.scenario](),
-                            e0=-plant.e_offset if args.start == "hover" else 0.0,
+                            e0=-plant.e_offset,  # start at hover: true elevation 0
                             seed=args.seed, name=args.scenario)
     except (HelilabError, ValueError) as exc:
         print(f"heli-sim: error: {exc}", file=sys.stderr)
