@@ -1,0 +1,266 @@
+"""An exported FMU as the plant: open-loop runs and closed loops through fmpy.
+
+The project's controllers and estimators drive the FMU through the same
+protocol as :func:`hw.sim.run` (``Controller.step(t, x_hat, r)``), with the
+same encoder sensor model (the rig block's filtered derivatives), so a run
+on the FMU and a run on the Python simulator can be compared sample by
+sample. The FMU is driven in Co-Simulation: set Vf, Vb (and the
+disturbance torques), ``doStep(2 ms)``, read the outputs.
+
+Works with the FMI 2.0 and the FMI 3.0 artefacts of :mod:`hw.fmu`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from hw import model
+from hw import sim as _sim
+from hw.errors import ConfigError, SolverError
+from hw.fmu import layout
+from hw.log import Log
+from hw.params import RigParams, from_mapping
+
+
+def _fmpy():
+    import fmpy
+    from fmpy import read_model_description
+
+    return fmpy, read_model_description
+
+
+class FmuPlant:
+    """One Co-Simulation instance of a helilab FMU.
+
+    ``path``: the .fmu file. ``params``: RigParams to set as the FMU's
+    parameters (None keeps the exported start values). The FMU is unzipped
+    once into a temporary directory, removed by :meth:`close`.
+
+    Use :meth:`start` to (re)initialize at a state, then :meth:`step`.
+    """
+
+    def __init__(self, path: str | os.PathLike, params: RigParams | None = None,
+                 instance_name: str = "heli", logger=None):
+        fmpy, read_md = _fmpy()
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ConfigError(f"{self.path}: FMU file not found")
+        try:
+            self.md = read_md(str(self.path))
+        except Exception as exc:  # fmpy raises plain Exceptions for a bad archive
+            raise ConfigError(f"{self.path}: not a readable FMU ({exc})") from None
+        self.fmi_version = int(self.md.fmiVersion[0])
+        names = {v.name: v for v in self.md.modelVariables}
+        if "Vf" not in names or "x_p" not in names:
+            raise ConfigError(f"{self.path}: not a helilab plant FMU (no Vf / x_p variables)")
+        self.nx = sum(1 for n in names if n.startswith("x_"))
+        self.params = params if params is not None else params_of_fmu(self.md)
+        self._unzip = tempfile.mkdtemp(prefix="helifmu-")
+        self._tmp_owned = True
+        fmpy.extract(str(self.path), self._unzip)
+        cs = self.md.coSimulation
+        kw = dict(guid=self.md.guid, unzipDirectory=self._unzip,
+                  modelIdentifier=cs.modelIdentifier, instanceName=instance_name)
+        if self.fmi_version == 2:
+            from fmpy.fmi2 import FMU2Slave
+
+            self.fmu = FMU2Slave(**kw)
+            if logger is None:
+                self.fmu.instantiate()
+            else:
+                self.fmu.instantiate(callbacks=logger)
+            self._set = self.fmu.setReal
+            self._get = self.fmu.getReal
+        else:
+            from fmpy.fmi3 import FMU3Slave
+
+            self.fmu = FMU3Slave(**kw)
+            self.fmu.instantiate()
+            self._set = self.fmu.setFloat64
+            self._get = self.fmu.getFloat64
+        self._vr_u = [layout.VR_U, layout.VR_U + 1]
+        self._vr_d = [layout.VR_D + i for i in range(model.ND)]
+        self._vr_ud = self._vr_u + self._vr_d
+        self._vr_y = [layout.VR_Y + i for i in range(6)]
+        self._vr_x = [layout.VR_X + i for i in range(self.nx)]
+        self._vr_yx = self._vr_y + self._vr_x
+        self.time = 0.0
+        self._started = False
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def start(self, x0: np.ndarray | None = None, t0: float = 0.0) -> None:
+        """(Re)initialize at state ``x0`` (nx,) (None: the exported start state)."""
+        if self._started:
+            if self.fmi_version == 2:
+                self.fmu.reset()
+            else:
+                self.fmu.reset()
+        theta = model.theta_of(self.params)
+        if self.fmi_version == 2:
+            self.fmu.setupExperiment(startTime=t0)
+        vrs = [layout.VR_THETA + i for i in range(model.N_THETA)]
+        vals = list(theta)
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float)
+            if x0.shape != (self.nx,):
+                raise ConfigError(f"x0 must have shape ({self.nx},), got {x0.shape}")
+            vrs += self._vr_x
+            vals += list(x0)
+        if self.fmi_version == 2:
+            self._set(vrs, vals)
+            self.fmu.enterInitializationMode()
+        else:
+            self.fmu.enterInitializationMode(startTime=t0)
+            self._set(vrs, vals)
+        self.fmu.exitInitializationMode()
+        self.time = t0
+        self._started = True
+
+    def close(self) -> None:
+        """Free the instance and the unzipped files."""
+        if getattr(self, "fmu", None) is not None:
+            try:
+                self.fmu.terminate()
+            except Exception:  # already terminated or never initialized
+                pass
+            self.fmu.freeInstance()
+            self.fmu = None
+        if getattr(self, "_tmp_owned", False):
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            self._tmp_owned = False
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- stepping ----------------------------------------------------------------------
+    def step(self, u: np.ndarray, d: np.ndarray | None = None, h: float = _sim.PLANT_DT) -> None:
+        """Hold [Vf, Vb] (and torques d (3,) N m) over one step of h seconds."""
+        vals = [float(u[0]), float(u[1])]
+        if d is None:
+            self._set(self._vr_u, vals)
+        else:
+            self._set(self._vr_ud, vals + [float(v) for v in d])
+        self.fmu.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
+        self.time += h
+
+    def outputs(self) -> np.ndarray:
+        """[p, p_dot, e_enc, e_dot, lambda, lambda_dot] (6,)."""
+        return np.array(self._get(self._vr_y))
+
+    def state(self) -> np.ndarray:
+        """True state x (nx,)."""
+        return np.array(self._get(self._vr_x))
+
+    def outputs_and_state(self) -> tuple[np.ndarray, np.ndarray]:
+        v = np.array(self._get(self._vr_yx))
+        return v[:6], v[6:]
+
+
+def params_of_fmu(md) -> RigParams:
+    """The RigParams of an FMU's parameter start values (``md``: fmpy ModelDescription)."""
+    values = {}
+    for v in md.modelVariables:
+        if v.causality == "parameter" and v.name in model.THETA_INDEX:
+            values[v.name] = float(v.start)
+    missing = [k for k in model.THETA_FIELDS if k not in values]
+    if missing:
+        raise ConfigError(f"FMU lacks the parameter(s) {missing}")
+    return from_mapping(values | {"name": "fmu"}, source="modelDescription.xml")
+
+
+def simulate_inputs(fmu: str | os.PathLike, x0: np.ndarray, u: np.ndarray,
+                    dt: float = _sim.PLANT_DT, d: np.ndarray | None = None,
+                    params: RigParams | None = None) -> np.ndarray:
+    """Open loop on the FMU, like :func:`hw.sim.simulate_inputs`.
+
+    x0 (nx,), u (N, 2) V, d (N, 3) N m or None. Returns states (N + 1, nx).
+    """
+    u = np.asarray(u, dtype=float)
+    if u.ndim != 2 or u.shape[1] != 2:
+        raise ConfigError(f"u must have shape (N, 2), got {u.shape}")
+    with FmuPlant(fmu, params) as plant:
+        plant.start(x0)
+        xs = np.empty((u.shape[0] + 1, plant.nx))
+        xs[0] = plant.state()
+        for k in range(u.shape[0]):
+            plant.step(u[k], None if d is None else d[k], dt)
+            xs[k + 1] = plant.state()
+    return xs
+
+
+def run(fmu: str | os.PathLike, controller: _sim.Controller, cfg: _sim.RunConfig,
+        params: RigParams | None = None, estimator: _sim.Estimator | None = None) -> Log:
+    """Closed loop of ``controller`` (and ``estimator``) on the FMU as the plant.
+
+    Same protocol, sensor model, rates, initial state and Log layout as
+    :func:`hw.sim.run` (Python loop): at each 2 ms step the FMU's outputs
+    give the encoder measurement, the estimator and controller run at their
+    own rates, the command is held over ``doStep``.
+    """
+    if not cfg.duration > 0:
+        raise ConfigError(f"duration must be > 0 s, got {cfg.duration}")
+    dt = _sim.PLANT_DT
+    cdiv = _sim._check_rate("controller", controller.dt)
+    est = estimator or _sim.EncoderFeedback()
+    ediv = _sim._check_rate("estimator", est.dt)
+    n = int(round(cfg.duration / dt))
+    n = max(cdiv, n - n % cdiv)
+    t = np.arange(n) * dt
+    refs = cfg.references.sample(t)
+    dist = cfg.disturbance.sample(t) if cfg.disturbance else np.zeros((n, model.ND))
+    with FmuPlant(fmu, params) as plant:
+        p = plant.params
+        x0 = model.rest_state(p, e_encoder=cfg.e0, p=cfg.p0, lam=cfg.lambda0)
+        if x0.size != plant.nx:
+            raise ConfigError(f"{fmu}: FMU has {plant.nx} states but the parameters ask for "
+                              f"{x0.size} (the motor-lag structure is fixed at export)")
+        plant.start(x0)
+        controller.reset()
+        est.reset()
+        # the sensor model of hw.sim: encoder angles and the rig's filtered rates
+        meas_fn = _sim._native_meas()
+        mx, mzf, mth, ma, mwc = meas_fn.inputs
+        mout, mzn = meas_fn.outputs
+        c, wc = _sim.rate_filter_coeffs()
+        mth[:], ma[0], mwc[0] = model.theta_of(p), c, wc
+        mzf[:] = _sim.filter_init(_sim._encoder_angles(x0, p))
+        xs = np.empty((n, plant.nx))
+        meas = np.empty((n, 6))
+        us = np.empty((n, 2))
+        xhat_log = np.full((n, 6), np.nan)
+        u = model.hover_input(p)
+        x_hat = np.zeros(6)
+        for k in range(n):
+            tk = k * dt
+            _, x = plant.outputs_and_state()
+            xs[k] = x
+            mx[:] = x[:6]
+            meas_fn.call()
+            meas[k] = mout
+            mzf[:] = mzn
+            if k % ediv == 0:
+                x_hat = np.asarray(est.step(tk, u.copy(), mout.copy(), None), dtype=float)
+            xhat_log[k] = x_hat
+            if k % cdiv == 0:
+                u = np.asarray(controller.step(tk, x_hat, refs[k]), dtype=float)
+                if u.shape != (2,) or not np.all(np.isfinite(u)):
+                    u = model.hover_input(p)  # as hw.sim: never garbage to the motors
+            us[k] = u
+            try:
+                plant.step(u, dist[k], dt)
+            except Exception as exc:
+                raise SolverError(f"{fmu}: doStep failed at t = {tk:.3f} s ({exc})") from None
+    extra = {}
+    if estimator is not None:
+        extra = {f"{nm}_hat": xhat_log[:, i] for i, nm in enumerate(_sim.MEAS_NAMES)}
+    log = _sim._to_log(t, xs, meas, us, refs, extra, p, controller, cfg, False)
+    log.meta["source"] = f"fmu:{Path(fmu).name}:{cfg.name}"
+    return log
