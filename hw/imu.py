@@ -1,0 +1,179 @@
+"""The rig's IMU: gyro and accelerometer on the helicopter head (report section 4).
+
+The sensor implements :class:`hw.sim.ImuSensor`. It returns the **raw**
+readings in its own body frame, six columns::
+
+    [gx, gy, gz]  rad/s   body angular rate (inverse of eq. 22)
+    [ax, ay, az]  m/s^2   specific force (eq. 24, plus the head's own acceleration)
+
+each with a bias (a turn-on part drawn once per sensor, plus a slow random
+walk per run) and white noise (eq. 21). Samples come from the sensor's own
+clock, slower than the 500 Hz loop and jittered, and are delivered at the
+first loop tick after they were taken; a tick with no new sample returns
+None. On the KSteinsland rig the IMU delivers a new sample on 78 % of the
+2 ms ticks (gaps of 1 or 2 ticks, about 390 Hz), which the defaults copy.
+
+Frames. World: x, y horizontal, z down. Body: x along the arm towards the
+head, y to the side, z down at hover. The body attitude is
+R = Rz(lambda) Ry(e) Rx(p), the Z-Y-X Euler sequence for which eq. (22)
+is the exact map from body rates to [p_dot, e_dot, lambda_dot]; e > 0 lifts
+the head. At rest the specific force is
+g [sin e, -sin p cos e, -cos p cos e], the exact form of eq. (24).
+The conversions back (eq. 22, 25, 26) live in :mod:`estimation.convert`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hw.errors import ConfigError
+from hw.params import RigParams
+
+IMU_NAMES = ("imu_gx", "imu_gy", "imu_gz", "imu_ax", "imu_ay", "imu_az")
+IMU_UNITS = ("rad/s", "rad/s", "rad/s", "m/s^2", "m/s^2", "m/s^2")
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """Noise, bias and timing of the simulated IMU (SI units).
+
+    Defaults: the in-flight noise of the KSteinsland task_3 logs (accelerometer
+    angles scatter about 0.06 rad around the encoders, so about 0.5 m/s^2 of
+    vibration on each axis; the gyro about 0.05 rad/s), the report's 0.4 m/s^2
+    accelerometer offset as the scale of the turn-on bias, and the rig's
+    390 Hz sample rate with jitter.
+    """
+
+    rate_hz: float = 390.0  # gyro (and, by default, accelerometer) sample rate
+    acc_rate_hz: float | None = None  # accelerometer at its own rate; None = with the gyro
+    jitter: float = 0.1  # std of each sample interval, fraction of the period
+    gyro_noise: float = 0.05  # rad/s, white noise std per sample (eq. 21b)
+    acc_noise: float = 0.5  # m/s^2, white noise std per sample (eq. 21a)
+    gyro_bias: float = 0.01  # rad/s, std of the turn-on bias per axis
+    acc_bias: float = 0.3  # m/s^2, std of the turn-on bias per axis
+    gyro_bias_walk: float = 1e-4  # rad/s per sqrt(s), slow bias drift
+    acc_bias_walk: float = 1e-3  # m/s^2 per sqrt(s)
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "jitter", "gyro_noise", "acc_noise", "gyro_bias", "acc_bias",
+                     "gyro_bias_walk", "acc_bias_walk"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"ImuConfig.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("rate_hz", "acc_rate_hz"):
+            v = getattr(self, name)
+            if v is not None and not (0 < v <= 500.0):
+                raise ConfigError(f"ImuConfig.{name} must lie in (0, 500] Hz, got {v}")
+        if self.jitter >= 0.5:
+            raise ConfigError(f"ImuConfig.jitter must be < 0.5 of the period, got {self.jitter}")
+
+
+def body_rates(p: float, e: float, euler_rates: np.ndarray) -> np.ndarray:
+    """Body angular rate (3,) rad/s from [p_dot, e_dot, lambda_dot]: the inverse of eq. (22)."""
+    pd, ed, ld = euler_rates
+    sp, cp, se, ce = math.sin(p), math.cos(p), math.sin(e), math.cos(e)
+    return np.array([pd - ld * se, ed * cp + ld * ce * sp, -ed * sp + ld * ce * cp])
+
+
+def specific_force(x: np.ndarray, xdot: np.ndarray, l_h: float, g: float) -> np.ndarray:
+    """Accelerometer reading (3,) m/s^2 without bias or noise, in the body frame.
+
+    Gravity (eq. 24, exact) plus the acceleration of the head, a point on the
+    pitch axis at l_h from the elevation axis, which crosses the travel axis:
+    tangential (l_h e_ddot, l_h lambda_ddot cos e), centripetal (l_h e_dot^2,
+    l_h lambda_dot^2 cos e) and Coriolis (2 l_h lambda_dot e_dot sin e).
+    x, xdot: the model's state and its derivative (at least 6 entries).
+    """
+    p, e = x[0], x[2]
+    ed, ld = x[3], x[5]
+    edd, ldd = xdot[3], xdot[5]
+    se, ce = math.sin(e), math.cos(e)
+    # acceleration in the frame turned by lambda (x horizontal along the arm, z down)
+    a1 = l_h * np.array([-ce * ed * ed - se * edd - ld * ld * ce,
+                         ldd * ce - 2.0 * ld * ed * se,
+                         se * ed * ed - ce * edd])
+    f1 = a1 - np.array([0.0, 0.0, g])
+    # rotate into the body frame: Rx(p)^T Ry(e)^T f1
+    fx = ce * f1[0] - se * f1[2]
+    fz = se * f1[0] + ce * f1[2]
+    sp, cp = math.sin(p), math.cos(p)
+    return np.array([fx, cp * f1[1] + sp * fz, -sp * f1[1] + cp * fz])
+
+
+class Imu:
+    """Simulated IMU on the head of the rig (see the module docstring).
+
+    Parameters
+    ----------
+    params : the rig (uses l_h and g).
+    config : noise, bias and timing.
+    seed : draws the turn-on bias of this sensor (a property of the unit,
+        the same on every run); each run's drift, noise and clock phase come
+        from the rng that :meth:`reset` receives.
+    """
+
+    names = IMU_NAMES
+    units = IMU_UNITS
+
+    def __init__(self, params: RigParams, config: ImuConfig | None = None, seed: int = 0):
+        self.config = config or ImuConfig()
+        self.l_h, self.g = params.l_h, params.g
+        r0 = np.random.default_rng([seed, 4115])
+        self.turn_on_bias = np.concatenate([r0.normal(0, self.config.gyro_bias, 3),
+                                            r0.normal(0, self.config.acc_bias, 3)])
+        self.reset(np.random.default_rng(seed))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Start a run: zero the drift, pick the clock phases."""
+        c = self.config
+        self._walk = np.zeros(6)
+        self._t_walk = 0.0
+        self._next_g = rng.uniform(0.0, 1.0 / c.rate_hz)
+        self._next_a = (self._next_g if c.acc_rate_hz is None
+                        else rng.uniform(0.0, 1.0 / c.acc_rate_hz))
+
+    def _interval(self, rate: float, rng: np.random.Generator) -> float:
+        per = 1.0 / rate
+        return per * max(0.5, 1.0 + self.config.jitter * rng.standard_normal())
+
+    def bias(self) -> np.ndarray:
+        """Current total bias (6,): turn-on plus drift."""
+        return self.turn_on_bias + self._walk
+
+    def sample(self, t: float, x: np.ndarray, xdot: np.ndarray,
+               rng: np.random.Generator) -> np.ndarray | None:
+        """Reading (6,) [gyro rad/s, acc m/s^2] if a sample is due by time t, else None.
+
+        With ``acc_rate_hz`` set, the columns of the sensor that has no new
+        sample are NaN.
+        """
+        c = self.config
+        got_g = t >= self._next_g
+        got_a = t >= self._next_a if c.acc_rate_hz is not None else got_g
+        if not (got_g or got_a):
+            return None
+        while self._next_g <= t:  # samples taken within one tick: only the newest is seen
+            self._next_g += self._interval(c.rate_hz, rng)
+        if c.acc_rate_hz is not None:
+            while self._next_a <= t:
+                self._next_a += self._interval(c.acc_rate_hz, rng)
+        dt = t - self._t_walk
+        if dt > 0:
+            scale = np.repeat([c.gyro_bias_walk, c.acc_bias_walk], 3)
+            self._walk += scale * math.sqrt(dt) * rng.standard_normal(6)
+            self._t_walk = t
+        x = np.asarray(x, float)
+        xdot = np.asarray(xdot, float)
+        y = np.empty(6)
+        y[:3] = body_rates(x[0], x[2], x[[1, 3, 5]]) + c.gyro_noise * rng.standard_normal(3)
+        y[3:] = (specific_force(x, xdot, self.l_h, self.g)
+                 + c.acc_noise * rng.standard_normal(3))
+        y += self.bias()
+        if not got_g:
+            y[:3] = np.nan
+        if not got_a:
+            y[3:] = np.nan
+        return y
