@@ -55,7 +55,7 @@ class CheckReport:
                 "n_steps": self.n_steps, "tolerance": TOLERANCE}
 
 
-def test_inputs(params, n: int, seed: int = 0) -> np.ndarray:
+def check_inputs(params, n: int, seed: int = 0) -> np.ndarray:
     """Inputs (n, 2) V around hover: random holds of 0.1 s, plus 0.2 s past v_max
     (so the clamp is exercised) and 0.2 s at v_min."""
     rng = np.random.default_rng(seed)
@@ -218,7 +218,7 @@ def check_fmu(path: str | os.PathLike, duration: float = 2.0, seed: int = 0) -> 
         shutil.rmtree(tmp, ignore_errors=True)
     dt = sim.PLANT_DT
     n = int(round(duration / dt))
-    u = test_inputs(params, n, seed)
+    u = check_inputs(params, n, seed)
     x0 = model.rest_state(params, e_encoder=0.05, p=0.1)
     ref = sim.simulate_inputs(params, x0, u, dt)
     dev_cs = dev_me = float("nan")

@@ -1,0 +1,98 @@
+"""The FMU's files: fmpy validation, exported symbols, sources, model description."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import zipfile
+
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from hw import model, params
+from hw.errors import ConfigError, SolverError
+from hw.fmu import export, layout
+from hw.fmu.check import check_fmu, exported_symbols
+
+
+def test_fmpy_validation_finds_no_problem(heli_fmu, lag_fmu):
+    assert validate_fmu(str(heli_fmu)) == []
+    assert validate_fmu(str(lag_fmu)) == []
+
+
+def test_both_interfaces_one_binary_and_sources(heli_fmu):
+    md = read_model_description(str(heli_fmu))
+    assert md.fmiVersion == "2.0"
+    assert md.modelExchange.modelIdentifier == md.coSimulation.modelIdentifier == "heli"
+    names = zipfile.ZipFile(heli_fmu).namelist()
+    assert [n for n in names if n.startswith("binaries/")] == ["binaries/linux64/heli.so"]
+    for src in ("sources/heli_model.c", "sources/heli_core.c", "sources/fmi2_wrapper.c",
+                "sources/heli_config.h", "sources/fmi2Functions.h"):
+        assert src in names
+
+
+@pytest.mark.skipif(shutil.which("nm") is None, reason="nm (binutils) not installed")
+def test_only_fmi2_symbols_exported_and_libm_linked(heli_fmu, tmp_path):
+    zipfile.ZipFile(heli_fmu).extractall(tmp_path)
+    lib = tmp_path / "binaries" / "linux64" / "heli.so"
+    syms = exported_symbols(lib)
+    assert syms and all(s.startswith("fmi2") for s in syms), syms
+    assert {"fmi2Instantiate", "fmi2DoStep", "fmi2GetDerivatives"} <= set(syms)
+    dyn = subprocess.run(["readelf", "-d", str(lib)], capture_output=True, text=True).stdout
+    assert "libm.so" in dyn
+
+
+def test_sources_rebuild_to_a_working_library(heli_fmu, tmp_path):
+    """The sources/ folder is enough to rebuild the binary (what another host does)."""
+    zipfile.ZipFile(heli_fmu).extractall(tmp_path)
+    out = tmp_path / "rebuilt.so"
+    export.compile_library(tmp_path / "sources", 2, out)
+    assert exported_symbols(out) == exported_symbols(tmp_path / "binaries/linux64/heli.so")
+
+
+def test_every_rigparams_field_is_a_tunable_parameter_with_its_unit(heli_fmu):
+    md = read_model_description(str(heli_fmu))
+    by_name = {v.name: v for v in md.modelVariables}
+    p = params.preset("report_2019")
+    for key in model.THETA_FIELDS:
+        v = by_name[key]
+        assert (v.causality, v.variability) == ("parameter", "tunable")
+        assert v.unit == params.FIELD_INFO[key][0]
+        assert float(v.start) == getattr(p, key)
+    for nm in layout.state_names(6):
+        assert by_name[nm].initial == "exact"
+    assert by_name["e"].causality == "output" and "e_offset" in by_name["e"].description
+    assert md.defaultExperiment.stepSize == "0.002" or float(md.defaultExperiment.stepSize) == 0.002
+
+
+def test_lag_structure_fixed_at_export(heli_fmu, lag_fmu):
+    n_states = [len(read_model_description(str(f)).derivatives) for f in (heli_fmu, lag_fmu)]
+    assert n_states == [6, 8]
+
+
+def test_check_reports_ok(heli_fmu):
+    rep = check_fmu(heli_fmu, duration=1.0)
+    assert rep.ok, rep.problems
+    assert rep.max_dev_cs <= 1e-8 and rep.max_dev_me <= 1e-8
+
+
+def test_export_is_atomic_when_the_compiler_fails(tmp_path, monkeypatch):
+    monkeypatch.setattr(export, "c_compiler", lambda: "false")
+    out = tmp_path / "bad.fmu"
+    with pytest.raises(SolverError, match="compiling the FMU failed"):
+        export.export_fmu("report_2019", out)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_rejects_bad_input(tmp_path):
+    with pytest.raises(ConfigError, match="must end in .fmu"):
+        export.export_fmu("report_2019", tmp_path / "x.zip")
+    with pytest.raises(ConfigError, match="FMI version"):
+        export.export_fmu("report_2019", tmp_path / "x.fmu", fmi=1)
+    bad = tmp_path / "neg.toml"
+    bad.write_text(params.to_toml(params.preset("report_2019")).replace(
+        "J_p = 0.0441", "J_p = -0.0441"))
+    with pytest.raises(ConfigError, match="J_p must be > 0"):
+        export.export_fmu(bad, tmp_path / "x.fmu")
+    assert not (tmp_path / "x.fmu").exists()
