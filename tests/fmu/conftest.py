@@ -60,7 +60,6 @@ class Recorder:
         self.cb.logger = self._log
         self.cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self.cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.cb.stepFinished = None
         addLoggerProxy(byref(self.cb))
 
     def errors(self) -> list[str]:
