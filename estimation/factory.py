@@ -26,7 +26,7 @@ ESTIMATORS = ("kalman", "encoders", "imu-raw", "predict")
 #: :func:`estimation.tuning.tune_q` (RMSE of p, p_dot, e, e_dot against the
 #: true states) on a simulated LQR+I run of heli_3_10 with pitch and
 #: elevation-rate steps; see tests/estimation/test_tuning.py, which repeats it.
-Q_DEFAULT = np.diag([1e-7, 1e-4, 1e-7, 1e-4, 1e-7, 1e-5])
+Q_DEFAULT = np.diag([1e-8, 1e-6, 1e-8, 1e-6, 1e-7, 2e-7])
 
 CALIBRATION_S = 2.0
 
