@@ -148,11 +148,15 @@ class MeasurementBias:
 
 
 def estimate_measurement_bias(y: np.ndarray, truth: np.ndarray,
-                              mask: np.ndarray | None = None) -> MeasurementBias:
+                              mask: np.ndarray | None = None, *,
+                              min_samples: int = 5) -> MeasurementBias:
     """Offset of y (N, 5) against a reference (N, 5) on the rows ``mask`` (N,) selects.
 
     On a rig log the reference is the encoders (angles in the filter's
     coordinates, rates from the rig's derivative filter, whose DC gain is 1).
+    The task_3 logs rest on the table for only 9 to 11 IMU samples, hence
+    the low default minimum (the mean of 5 samples at rest is within about
+    0.003 rad of the bias, the noise at rest being 0.0065 rad at most).
     """
     y = np.asarray(y, float)
     truth = np.asarray(truth, float)
@@ -161,8 +165,8 @@ def estimate_measurement_bias(y: np.ndarray, truth: np.ndarray,
     sel = np.ones(y.shape[0], bool) if mask is None else np.asarray(mask, bool)
     d = (y - truth)[sel]
     d = d[np.all(np.isfinite(d), axis=1)]
-    if d.shape[0] < 10:
-        raise ConfigError(f"measurement bias needs >= 10 samples, got {d.shape[0]}")
+    if d.shape[0] < min_samples:
+        raise ConfigError(f"measurement bias needs >= {min_samples} samples, got {d.shape[0]}")
     return MeasurementBias(d.mean(axis=0))
 
 
