@@ -1,0 +1,273 @@
+"""The MPC as a :class:`hw.sim.Controller`: one QP per 2 ms loop step.
+
+Each step: the integral states (eq. 20) and the steady-state target for
+the reference give the initial deviation dz_0; the QP of :mod:`mpc.qp` is
+updated and solved warm-started; the first blocked move is applied. The
+solver status is read every step. On a failed or capped solve the step
+falls back, in order, to the previous plan shifted to the current time
+(while it still covers it), then to the lifted LQR's input u = u_ref - K dz_0
+(:func:`mpc.design.lifted_lqr`), clamped to the motor limits. Every step
+is timed (update + solve + read) and every fallback is counted by cause;
+:meth:`MpcController.stats` returns them. :meth:`step` never raises.
+
+Integral action uses conditional integration: the integrators hold while
+the first move sits on a motor clamp or a soft limit is active near the
+start of the horizon, so they do not wind up against a limit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from hw.params import RigParams
+from hw.sim import Meas
+from mpc.design import MODE_STATES, Mode, MpcConfig, build
+from mpc.qp import MAX_ITER, SOLVED, SOLVED_INACCURATE, CondensedQp
+
+DEADLINE = 0.002  # s, one loop period
+
+
+class Source(IntEnum):
+    """Where a step's input came from."""
+
+    QP = 0
+    PLAN = 1  # shifted previous plan
+    LQR = 2  # lifted LQR fallback
+    HOVER = 3  # the design's hover voltages: no usable state or plan
+
+
+class Cause(IntEnum):
+    """Why a step did not use its own QP solution."""
+
+    NONE = 0
+    MAX_ITER = 1  # iteration cap reached
+    STATUS = 2  # any other non-solved status (infeasible, non-convex, ...)
+    NONFINITE = 3  # solution with NaN/inf
+    EXCEPTION = 4  # anything raised inside the step
+    BAD_INPUT = 5  # non-finite or malformed state estimate or reference
+
+
+@dataclass(frozen=True)
+class MpcStats:
+    """Timing and fallback record of the steps since the last reset.
+
+    solve_s (n,): wall time of the whole step (update + solve + read), s;
+    cpu_s (n,): CPU time of this thread in the step, s (wall - cpu is the
+    time the OS ran something else: preemption on a shared machine);
+    iters (n,), source (n,) (:class:`Source`), cause (n,) (:class:`Cause`).
+    """
+
+    solve_s: np.ndarray
+    cpu_s: np.ndarray
+    iters: np.ndarray
+    source: np.ndarray
+    cause: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.solve_s.size)
+
+    def summary(self) -> dict[str, float | int]:
+        """Median, p99 and max solve time (us), deadline misses and fallback counts."""
+        s = self.solve_s * 1e6
+        over = self.solve_s > DEADLINE
+        out: dict[str, float | int] = {
+            "steps": self.n,
+            "median_us": float(np.median(s)) if s.size else float("nan"),
+            "p99_us": float(np.percentile(s, 99)) if s.size else float("nan"),
+            "max_us": float(np.max(s)) if s.size else float("nan"),
+            "mean_iters": float(np.mean(self.iters)) if s.size else float("nan"),
+            "max_iters": int(np.max(self.iters)) if s.size else 0,
+            "over_2ms": int(np.sum(over)),
+            "over_2ms_pct": float(100.0 * np.mean(over)) if s.size else 0.0,
+            "fallback_plan": int(np.sum(self.source == Source.PLAN)),
+            "fallback_lqr": int(np.sum(self.source == Source.LQR)),
+            "fallback_hover": int(np.sum(self.source == Source.HOVER)),
+        }
+        for c in Cause:
+            if c != Cause.NONE:
+                out[f"cause_{c.name.lower()}"] = int(np.sum(self.cause == c))
+                out[f"over_2ms_{c.name.lower()}"] = int(np.sum(over & (self.cause == c)))
+        solved = over & (self.cause == Cause.NONE)
+        preempted = solved & (self.solve_s - self.cpu_s > 0.5 * DEADLINE)
+        out["over_2ms_preempted"] = int(np.sum(preempted))
+        out["over_2ms_slow_solve"] = int(np.sum(solved & ~preempted))
+        out["cpu_median_us"] = float(np.median(self.cpu_s) * 1e6) if s.size else float("nan")
+        out["cpu_p99_us"] = float(np.percentile(self.cpu_s, 99) * 1e6) if s.size else float("nan")
+        out["cpu_max_us"] = float(np.max(self.cpu_s) * 1e6) if s.size else float("nan")
+        return out
+
+
+class MpcController:
+    """Linear MPC with move blocking on the report's model, OSQP inside.
+
+    Parameters
+    ----------
+    design : RigParams
+        Parameters the prediction model is built on.
+    cfg : MpcConfig
+        Mode, horizon, weights, limits and solver settings.
+    """
+
+    def __init__(self, design: RigParams, cfg: MpcConfig | None = None):
+        self.cfg = cfg or MpcConfig()
+        self.design = design
+        self.pred = build(design, self.cfg)
+        self.qp = CondensedQp(self.pred, self.cfg)
+        self.dt = self.cfg.dt
+        self._idx = [int(s) for s in MODE_STATES[self.cfg.mode]]  # State == Meas order
+        self._trk = list(self.pred.tracked)
+        self._ch = list(self.pred.ref_channels)
+        self._tb = self.cfg.block * self.cfg.dt
+        lay = self.qp.layout
+        self._early = self.qp.early_soft_rows
+        self._nc = lay.nc
+        self._pi = np.zeros(lay.n_pi)
+        self.reset()
+
+    # -- protocol ------------------------------------------------------------------
+    def reset(self) -> None:
+        self.gamma = np.zeros(2)
+        self._plan: np.ndarray | None = None
+        self._plan_t = 0.0
+        self._u_prev = np.zeros(2)  # [Vs_tilde, Vd] last applied
+        self._log_t: list[float] = []
+        self._log_cpu: list[float] = []
+        self._log_it: list[int] = []
+        self._log_src: list[int] = []
+        self._log_cause: list[int] = []
+        self.last_source = Source.QP
+        self._cold = True
+
+    def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        iters, cause = 0, Cause.NONE
+        try:
+            v, src, cause, iters = self._step(t, x_hat, r)
+        except Exception:  # noqa: BLE001 - the real-time step must not raise
+            v, src, cause = self._safe_input(), Source.HOVER, Cause.EXCEPTION
+        self._log_t.append(time.perf_counter() - t0)
+        self._log_cpu.append(time.thread_time() - c0)
+        self._log_it.append(iters)
+        self._log_src.append(int(src))
+        self._log_cause.append(int(cause))
+        self.last_source = src
+        return v
+
+    # -- internals -----------------------------------------------------------------
+    def _deviation(self, x_hat, r):
+        pr = self.pred
+        r_t = np.asarray(r, float)[self._ch].copy()
+        if self.cfg.mode == Mode.PITCH_ERATE:
+            # a pitch reference beyond the soft limit is not a steady state the
+            # MPC may aim for: aim at the limit (reference governor)
+            r_t[0] = min(max(r_t[0], -self.cfg.p_max), self.cfg.p_max)
+        ref = pr.target @ r_t
+        z_ref, u_ref = ref[:self._nc], ref[self._nc:]
+        x = np.asarray(x_hat, float)[self._idx]
+        dz = np.concatenate([x - z_ref[:pr.nx], self.gamma])
+        return dz, z_ref, u_ref, r_t, x
+
+    def _step(self, t, x_hat, r):
+        pr, lay = self.pred, self.qp.layout
+        x_hat, r = np.asarray(x_hat, float), np.asarray(r, float)
+        if x_hat.shape != (6,) or r.shape != (4,) or not (
+                np.all(np.isfinite(x_hat)) and np.all(np.isfinite(r))):
+            # never feed garbage to the solver (it would poison the warm start)
+            return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
+        dz, z_ref, u_ref, r_t, x = self._deviation(x_hat, r)
+        pi = self._pi
+        pi[:self._nc] = dz
+        pi[lay.pi_e0] = float(x_hat[Meas.E]) + pr.e_offset
+        pi[lay.pi_edot] = z_ref[pr.e_dot_index]
+        pi[lay.pi_pref] = z_ref[pr.p_index]
+        pi[lay.pi_uref:lay.pi_uref + 2] = u_ref
+        pi[lay.pi_uprev:lay.pi_uprev + 2] = self._u_prev
+        if self._cold:
+            self.qp.warm_start_unconstrained(dz)
+            self._cold = False
+        status = self.qp.solve(pi)
+        sol = self.qp.x
+        cause = Cause.NONE
+        # "solved inaccurate" met 10x the tolerances: a usable move, not a failure
+        if status != SOLVED and status != SOLVED_INACCURATE:
+            cause = Cause.MAX_ITER if status == MAX_ITER else Cause.STATUS
+        elif not np.all(np.isfinite(sol)):
+            cause = Cause.NONFINITE
+        if cause == Cause.NONE:
+            du = sol[:2 * lay.n_blocks].reshape(lay.n_blocks, 2)
+            self._plan = du + u_ref
+            self._plan_t = t
+            u, src = self._plan[0].copy(), Source.QP
+        else:
+            k = int((t - self._plan_t + 1e-9) // self._tb) if self._plan is not None else -1
+            if self._plan is not None and 0 <= k < lay.n_blocks:
+                u, src = self._plan[k].copy(), Source.PLAN
+            else:
+                u, src = u_ref - pr.K @ dz, Source.LQR
+        v = self._to_motors(u)
+        if not np.all(np.isfinite(v)):
+            return (*self._plan_or_hover(t), Cause.NONFINITE, self.qp.iters)
+        # conditional integration (anti-windup), eq. (20) by forward Euler otherwise
+        frozen = src != Source.QP or self._on_clamp(v) or self._soft_active()
+        if not frozen:
+            self.gamma = self.gamma + self.dt * (x[self._trk] - r_t)
+        return v, src, cause, self.qp.iters
+
+    def _to_motors(self, u: np.ndarray) -> np.ndarray:
+        """[Vs_tilde, Vd] -> clamped [Vf, Vb]; remembers the applied [Vs_tilde, Vd]."""
+        pr = self.pred
+        vs = pr.Vs0 + u[0]
+        v = np.clip(np.array([(vs - u[1]) / 2.0, (vs + u[1]) / 2.0]), pr.v_min, pr.v_max)
+        self._u_prev = np.array([v[0] + v[1] - pr.Vs0, v[1] - v[0]])
+        return v
+
+    def _on_clamp(self, v: np.ndarray) -> bool:
+        pr = self.pred
+        return bool(np.any(v <= pr.v_min + 1e-3) or np.any(v >= pr.v_max - 1e-3))
+
+    def _soft_active(self) -> bool:
+        """A soft limit binding in the first two blocks (its multiplier is nonzero)."""
+        if self._early.size == 0:
+            return False
+        return bool(np.max(np.abs(self.qp.y[self._early])) > 1e-2)
+
+    def _plan_or_hover(self, t: float) -> tuple[np.ndarray, Source]:
+        """The previous plan at time t while it lasts, else the design's hover input."""
+        k = int((t - self._plan_t + 1e-9) // self._tb) if self._plan is not None else -1
+        if self._plan is not None and 0 <= k < self.qp.layout.n_blocks:
+            return self._to_motors(self._plan[k]), Source.PLAN
+        return self._safe_input(), Source.HOVER
+
+    def _safe_input(self) -> np.ndarray:
+        """Hover voltages of the design: the input of last resort."""
+        return np.full(2, self.pred.Vs0 / 2.0)
+
+    # -- reporting -----------------------------------------------------------------
+    def stats(self) -> MpcStats:
+        """Solve times, iterations and fallbacks of the steps since :meth:`reset`."""
+        return MpcStats(solve_s=np.array(self._log_t), cpu_s=np.array(self._log_cpu),
+                        iters=np.array(self._log_it),
+                        source=np.array(self._log_src, dtype=int),
+                        cause=np.array(self._log_cause, dtype=int))
+
+    def first_move(self, x_hat: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(QP first move, lifted-LQR move), both [Vs_tilde, Vd], for the current
+        integrator state, without applying anything (for tests and benchmarks)."""
+        dz, z_ref, u_ref, _, _ = self._deviation(x_hat, r)
+        lay = self.qp.layout
+        pi = np.zeros(lay.n_pi)
+        pi[:self._nc] = dz
+        pi[lay.pi_e0] = float(x_hat[Meas.E]) + self.pred.e_offset
+        pi[lay.pi_edot] = z_ref[self.pred.e_dot_index]
+        pi[lay.pi_pref] = z_ref[self.pred.p_index]
+        pi[lay.pi_uref:lay.pi_uref + 2] = u_ref
+        pi[lay.pi_uprev:lay.pi_uprev + 2] = self._u_prev
+        self.qp.solve(pi)
+        return self.qp.x[:2] + u_ref, u_ref - self.pred.K @ dz
+

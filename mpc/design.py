@@ -1,0 +1,294 @@
+"""The MPC's prediction model, weights, targets and terminal cost.
+
+The prediction model is the report's linearization at hover (eq. 23a,
+:func:`hw.linear.linearize`), with inputs ``u = [Vs_tilde, Vd]``, augmented
+with the integral of the tracking error as in the LQR+I baseline (eq. 20):
+``gamma' = C x - r_c``. It is discretized at the 500 Hz loop (ZOH, section
+5.1) and *lifted* to blocks of ``block`` loop steps over which the input is
+held (move blocking). The stage cost of one block is the sum of the 2 ms
+stage costs ``dt (z' Q z + u' R u)`` over the block, so the blocked MPC is an
+exact finite-horizon problem on the lifted system, and its terminal cost
+is the lifted system's discrete Riccati solution (with the cross term the
+lifting produces): the unconstrained MPC's first move is then the LQR of the
+lifted system, which :func:`lifted_lqr` returns for the test.
+
+Two modes (:class:`Mode`):
+
+* ``PITCH_ERATE``: the report's loop, x = [p, p_dot, e_dot], tracked
+  [p_c, e_dot_c], default weights those of the LQR+I baseline;
+* ``TRAVEL``: travel tracking with pitch as the travel actuator, x = [p,
+  p_dot, e_dot, lambda, lambda_dot], tracked [lambda_c, e_dot_c].
+
+The elevation angle is not in the cost (its mode is a pure integrator the
+cost does not see, so the Riccati equation would have no stabilizing
+solution); it is predicted alongside for its soft limit only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+import scipy.linalg
+
+from hw import linear
+from hw.errors import ConfigError
+from hw.model import State
+from hw.params import RigParams
+from hw.references import Ref
+from hw.sim import PLANT_DT
+from mpc.baseline import Q_REPORT_I, R_REPORT
+
+
+class Mode(IntEnum):
+    """Which outputs the MPC tracks."""
+
+    PITCH_ERATE = 0  # report section 3.2: [p, e_dot]
+    TRAVEL = 1  # travel through pitch: [lambda, e_dot]
+
+
+#: Physical states of each mode (indices into the 6-state model of eq. 23a).
+MODE_STATES = {
+    Mode.PITCH_ERATE: (State.P, State.P_DOT, State.E_DOT),
+    Mode.TRAVEL: (State.P, State.P_DOT, State.E_DOT, State.LAMBDA, State.LAMBDA_DOT),
+}
+#: Tracked states and the reference channel each follows.
+MODE_TRACKED = {
+    Mode.PITCH_ERATE: ((State.P, Ref.P), (State.E_DOT, Ref.E_DOT)),
+    Mode.TRAVEL: ((State.LAMBDA, Ref.LAMBDA), (State.E_DOT, Ref.E_DOT)),
+}
+#: Travel weights: pitch is an internal state here, so it is weighted lightly;
+#: travel and its integral set the speed (tuned on the report's model for a
+#: travel step settling in about 5 s without hitting the pitch limit).
+Q_TRAVEL = np.diag([10.0, 1.0, 40.0, 20.0, 10.0, 1.0, 100.0])
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Everything that defines one MPC.
+
+    block, n_blocks
+        Move blocking: the input is held for ``block`` loop steps (of dt s),
+        ``n_blocks`` times: horizon ``block * n_blocks * dt`` s.
+    Q, R
+        Weights on z = [x; gamma] and u = [Vs_tilde, Vd] (per second: the
+        stage cost is integrated over time). None: the mode's default.
+    p_max
+        Soft pitch limit |p| <= p_max, rad.
+    e_limits
+        Soft limits on the true elevation (rad), or None.
+    soft_weight
+        Exact-penalty weight on the largest violation of each soft limit over
+        the horizon (cost units per rad): above the constraint multipliers,
+        the soft limit holds whenever it can.
+    soft_dense, soft_stride, e_stride
+        Where the soft limits are imposed: pitch after each of the first
+        ``soft_dense`` blocks, then every ``soft_stride``-th block and the last;
+        elevation (slower) every ``e_stride``-th block and the last. Fewer
+        rows make each solver iteration cheaper.
+    du_max
+        Optional rate limit on [Vs, Vd], V/s (None: no rate constraint).
+    osqp
+        Solver settings; fixed rho (no adaptation), so runs repeat exactly.
+    """
+
+    mode: Mode = Mode.PITCH_ERATE
+    block: int = 25
+    n_blocks: int = 30
+    Q: np.ndarray | None = None
+    R: np.ndarray | None = None
+    p_max: float = 0.5
+    e_limits: tuple[float, float] | None = (-0.45, 0.45)
+    soft_weight: float = 300.0
+    soft_dense: int = 8
+    soft_stride: int = 2
+    e_stride: int = 3
+    du_max: float | None = None
+    dt: float = PLANT_DT
+    osqp: dict = field(default_factory=lambda: dict(OSQP_SETTINGS))
+
+    def pitch_points(self) -> tuple[int, ...]:
+        """Blocks k (1..N) whose end state carries the soft pitch limit."""
+        n = self.n_blocks
+        return tuple(k for k in range(1, n + 1)
+                     if k <= self.soft_dense or k % self.soft_stride == 0 or k == n)
+
+    def e_points(self) -> tuple[int, ...]:
+        """Blocks k (1..N) whose end state carries the soft elevation limit."""
+        n = self.n_blocks
+        return tuple(k for k in range(1, n + 1) if k % self.e_stride == 0 or k == n)
+
+    @property
+    def horizon(self) -> float:
+        """Prediction horizon, s."""
+        return self.block * self.n_blocks * self.dt
+
+
+#: Fixed solver settings: no rho adaptation (adaptive_rho off) so a run is
+#: repeatable; no polishing (its extra factorization is a latency spike);
+#: no duality-gap test; termination checked every 5 iterations; an iteration
+#: cap after which the controller falls back. rho and the tolerances were
+#: chosen on the report's pitch/elevation-rate steps into the clamp (10 s,
+#: 5000 steps): rho = 0.1, eps = 1e-3 gave median 5 / p99 35 iterations and
+#: no capped step; eps = 1e-4 doubled the iterations for an IAE change < 1 %.
+OSQP_SETTINGS = dict(
+    eps_abs=1e-3, eps_rel=1e-3, max_iter=80, rho=0.1, sigma=1e-6, alpha=1.6,
+    adaptive_rho=False, polishing=False, warm_starting=True, check_termination=5,
+    check_dualgap=False,
+    scaling=10, verbose=False,
+)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The lifted model of one block and its quadratic cost (deviation form).
+
+    Shapes: nc core states z = [x; gamma], 2 inputs.
+    A (nc, nc), B (nc, 2): z_{k+1} = A z_k + B u_k over one block;
+    Qb (nc, nc), Sb (nc, 2), Rb (2, 2): block stage cost z'Qb z + 2 z'Sb u + u'Rb u;
+    P (nc, nc): terminal cost (lifted DARE), K (2, nc): its LQR gain u = -K z;
+    Ae, Be: the same with the elevation deviation appended as last state;
+    target (nc + 2, 2): [z_ref; u_ref] = target @ r_tracked (steady state).
+    """
+
+    mode: Mode
+    A: np.ndarray
+    B: np.ndarray
+    Qb: np.ndarray
+    Sb: np.ndarray
+    Rb: np.ndarray
+    P: np.ndarray
+    K: np.ndarray
+    Ae: np.ndarray
+    Be: np.ndarray
+    target: np.ndarray
+    nx: int  # physical states in z
+    tracked: tuple[int, ...]  # indices in z of the tracked states
+    ref_channels: tuple[int, ...]  # Ref index of each tracked state
+    e_dot_index: int  # index of e_dot in z
+    p_index: int  # index of p in z
+    Vs0: float
+    e_offset: float
+    v_min: float
+    v_max: float
+
+
+def weights(cfg: MpcConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The (Q, R) of ``cfg``, defaults filled in and checked."""
+    nz = len(MODE_STATES[cfg.mode]) + 2
+    q = (Q_REPORT_I if cfg.mode == Mode.PITCH_ERATE else Q_TRAVEL) if cfg.Q is None else cfg.Q
+    r = R_REPORT if cfg.R is None else cfg.R
+    q, r = np.atleast_2d(np.asarray(q, float)), np.atleast_2d(np.asarray(r, float))
+    if q.shape != (nz, nz):
+        raise ConfigError(f"MPC Q must have shape ({nz}, {nz}) in mode {cfg.mode.name}, "
+                          f"got {q.shape}")
+    if r.shape != (2, 2):
+        raise ConfigError(f"MPC R must have shape (2, 2), got {r.shape}")
+    if np.min(np.linalg.eigvalsh((q + q.T) / 2)) < -1e-12:
+        raise ConfigError("MPC Q must be positive semidefinite")
+    if np.min(np.linalg.eigvalsh((r + r.T) / 2)) <= 0:
+        raise ConfigError("MPC R must be positive definite")
+    return (q + q.T) / 2, (r + r.T) / 2
+
+
+def check_config(cfg: MpcConfig) -> None:
+    """Raise ConfigError naming the first invalid field of ``cfg``."""
+    if cfg.block < 1 or cfg.n_blocks < 1:
+        raise ConfigError(f"block and n_blocks must be >= 1, got {cfg.block}, {cfg.n_blocks}")
+    if not (cfg.p_max > 0 and np.isfinite(cfg.p_max)):
+        raise ConfigError(f"p_max must be a finite angle > 0 rad, got {cfg.p_max}")
+    if cfg.e_limits is not None and not cfg.e_limits[0] < cfg.e_limits[1]:
+        raise ConfigError(f"e_limits must be (low, high) with low < high, got {cfg.e_limits}")
+    if not cfg.soft_weight > 0:
+        raise ConfigError(f"soft_weight must be > 0, got {cfg.soft_weight}")
+    if min(cfg.soft_dense, cfg.soft_stride, cfg.e_stride) < 1:
+        raise ConfigError("soft_dense, soft_stride and e_stride must be >= 1, got "
+                          f"{cfg.soft_dense}, {cfg.soft_stride}, {cfg.e_stride}")
+    if cfg.du_max is not None and not cfg.du_max > 0:
+        raise ConfigError(f"du_max must be > 0 V/s or None, got {cfg.du_max}")
+    if not cfg.dt > 0:
+        raise ConfigError(f"dt must be > 0 s, got {cfg.dt}")
+
+
+def _augmented(design: RigParams, mode: Mode):
+    """Continuous (A, B) of z = [x; gamma] and of [z; e] (eq. 23a + eq. 20)."""
+    sys6 = linear.linearize(design, "report6")
+    a6, b6 = np.asarray(sys6.A), np.asarray(sys6.B)
+    idx = list(MODE_STATES[mode])
+    nx = len(idx)
+    tracked = [idx.index(s) for s, _ in MODE_TRACKED[mode]]
+    nc = nx + 2
+    a = np.zeros((nc, nc))
+    a[:nx, :nx] = a6[np.ix_(idx, idx)]
+    for i, j in enumerate(tracked):  # gamma_i' = x_j - r_i (eq. 20)
+        a[nx + i, j] = 1.0
+    b = np.zeros((nc, 2))
+    b[:nx] = b6[idx]
+    # elevation deviation: e' = e_dot (its own dynamics at hover are e'' only)
+    ae = np.zeros((nc + 1, nc + 1))
+    ae[:nc, :nc] = a
+    ae[nc, idx.index(State.E_DOT)] = 1.0
+    be = np.vstack([b, np.zeros((1, 2))])
+    return a, b, ae, be, a6, b6, idx, tracked
+
+
+def _lift(ad, bd, q, r, block, dt):
+    """Lifted block (A, B) and block cost (Qb, Sb, Rb) of held inputs over ``block`` steps."""
+    n = ad.shape[0]
+    ak = np.eye(n)
+    gk = np.zeros((n, 2))
+    qb, sb, rb = np.zeros((n, n)), np.zeros((n, 2)), np.zeros((2, 2))
+    for _ in range(block):
+        # z_j = ak z + gk u: add dt (z_j' Q z_j + u' R u)
+        qb += dt * ak.T @ q @ ak
+        sb += dt * ak.T @ q @ gk
+        rb += dt * (gk.T @ q @ gk + r)
+        gk = ad @ gk + bd
+        ak = ad @ ak
+    return ak, gk, qb, sb, rb
+
+
+def lifted_lqr(a, b, qb, sb, rb) -> tuple[np.ndarray, np.ndarray]:
+    """(P, K) of the discrete LQR with cross term: u = -K z (DARE)."""
+    p = scipy.linalg.solve_discrete_are(a, b, qb, rb, s=sb)
+    k = np.linalg.solve(rb + b.T @ p @ b, b.T @ p @ a + sb.T)
+    return (p + p.T) / 2, k
+
+
+def build(design: RigParams, cfg: MpcConfig) -> Prediction:
+    """The lifted prediction model of ``cfg`` on the design parameters."""
+    check_config(cfg)
+    q, r = weights(cfg)
+    a, b, ae, be, a6, b6, idx, tracked = _augmented(design, cfg.mode)
+    ad, bd = linear.c2d_zoh(a, b, cfg.dt)
+    aed, bed = linear.c2d_zoh(ae, be, cfg.dt)
+    A, B, qb, sb, rb = _lift(ad, bd, q, r, cfg.block, cfg.dt)
+    Ae, Be, *_ = _lift(aed, bed, np.zeros_like(aed), r, cfg.block, cfg.dt)
+    try:
+        P, K = lifted_lqr(A, B, qb, sb, rb)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(f"MPC terminal cost: no stabilizing Riccati solution ({exc}); "
+                          "check that every tracked state is weighted in Q") from exc
+    nx = len(idx)
+    # steady state (target calculation): A x + B u = 0, x_tracked = r
+    m = np.zeros((nx + 2, nx + 2))
+    m[:nx, :nx] = a6[np.ix_(idx, idx)]
+    m[:nx, nx:] = b6[idx]
+    for i, j in enumerate(tracked):
+        m[nx + i, j] = 1.0
+    rhs = np.zeros((nx + 2, 2))
+    rhs[nx:, :] = np.eye(2)
+    try:
+        sol = np.linalg.solve(m, rhs)  # [x_ref; u_ref] per unit reference
+    except np.linalg.LinAlgError as exc:
+        raise ConfigError(f"MPC target: no steady state for the tracked outputs ({exc})") from exc
+    target = np.zeros((nx + 2 + 2, 2))
+    target[:nx] = sol[:nx]
+    target[nx + 2:] = sol[nx:]  # gamma_ref = 0
+    return Prediction(
+        mode=cfg.mode, A=A, B=B, Qb=qb, Sb=sb, Rb=rb, P=P, K=K, Ae=Ae, Be=Be,
+        target=target, nx=nx, tracked=tuple(tracked),
+        ref_channels=tuple(int(c) for _, c in MODE_TRACKED[cfg.mode]),
+        e_dot_index=idx.index(State.E_DOT), p_index=idx.index(State.P),
+        Vs0=design.Vs0, e_offset=design.e_offset, v_min=design.v_min, v_max=design.v_max)

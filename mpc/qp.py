@@ -1,0 +1,272 @@
+"""The MPC's condensed QP, built once, and its OSQP workspace.
+
+Decision variables: the blocked input deviations dU = [du_0 .. du_{N-1}]
+(2N, V) from the steady input, and one slack per soft limit (scaled by
+``soft_weight``; :meth:`CondensedQp.slack` returns it in rad). The
+states are eliminated (condensing: z_k = Phi_k z_0 + Gamma_k dU), so the
+Hessian is a small dense (2N, 2N) block and the constraint matrix has one
+row per limit and block: the KKT system OSQP factors once (rho fixed) is
+small, and each ADMM iteration is a few microseconds.
+
+Only the linear term and the bounds depend on the measured state and the
+reference, both affinely in the parameter vector
+
+    pi = [dz_0 (nc), e_0 (true elevation, rad), e_dot_ref, p_ref, u_ref (2), u_prev (2)]
+
+so a step is three small matrix-vector products, ``update`` and ``solve``.
+
+Soft limits (pitch, elevation) use an exact penalty: the slack is the
+largest violation over the horizon and enters the cost linearly (weight
+``soft_weight``); they constrain the predicted states after the first block
+(k = 1..N), never the initial state, so the QP is always feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from mpc.design import MpcConfig, Prediction
+
+INF = 1e30  # OSQP_INFTY: a bound beyond it means "no bound"
+
+#: Solver status values (OSQP 1.x), read after every solve.
+SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+SOLVED_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+MAX_ITER = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+
+
+@dataclass(frozen=True)
+class QpLayout:
+    """Where things are in the QP: variable and row ranges, parameter slots."""
+
+    n_blocks: int
+    nc: int
+    n: int  # variables
+    m: int  # rows
+    slack_p: int  # variable index of the pitch slack
+    slack_e: int  # variable index of the elevation slack, -1 without
+    motor_rows: slice  # 2N rows [Vf_0, Vb_0, Vf_1, ...]
+    pi_e0: int
+    pi_edot: int
+    pi_pref: int
+    pi_uref: int
+    pi_uprev: int
+    n_pi: int
+
+
+class CondensedQp:
+    """The MPC's QP in condensed form with a persistent OSQP workspace.
+
+    Parameters
+    ----------
+    pred : Prediction
+        Lifted model and costs (:func:`mpc.design.build`).
+    cfg : MpcConfig
+        Horizon, limits, penalty weight and solver settings.
+    """
+
+    def __init__(self, pred: Prediction, cfg: MpcConfig):
+        self.pred, self.cfg = pred, cfg
+        N, nc = cfg.n_blocks, pred.A.shape[0]
+        nu = 2 * N
+        has_e = cfg.e_limits is not None
+        n = nu + 1 + int(has_e)
+        pi_e0 = nc
+        lay = dict(pi_e0=pi_e0, pi_edot=nc + 1, pi_pref=nc + 2, pi_uref=nc + 3,
+                   pi_uprev=nc + 5, n_pi=nc + 7)
+        n_pi = lay["n_pi"]
+
+        phi, gam = _condense(pred.A, pred.B, N)  # (N+1, nc, nc), (N+1, nc, 2N)
+        phie, game = _condense(pred.Ae, pred.Be, N)
+
+        # cost: sum_k z'Qb z + 2 z'Sb u + u'Rb u + z_N' P z_N  (eq. of the lifted LQR)
+        H = np.zeros((nu, nu))
+        F = np.zeros((nu, nc))
+        for k in range(N):
+            ek = np.zeros((2, nu))
+            ek[:, 2 * k:2 * k + 2] = np.eye(2)
+            g, f = gam[k], phi[k]
+            cross = g.T @ pred.Sb @ ek
+            H += g.T @ pred.Qb @ g + cross + cross.T + ek.T @ pred.Rb @ ek
+            F += g.T @ pred.Qb @ f + ek.T @ pred.Sb.T @ f
+        H += gam[N].T @ pred.P @ gam[N]
+        F += gam[N].T @ pred.P @ phi[N]
+        self.H, self.F = 2 * H, 2 * F  # OSQP minimizes 1/2 x'Px + q'x
+        self.U_unc = -np.linalg.solve(self.H, self.F)  # unconstrained dU = U_unc dz_0
+
+        rows, l0, u0, gl, gu = [], [], [], [], []
+
+        def add(row, lo, hi, glo=None, ghi=None):
+            rows.append(row)
+            l0.append(lo)
+            u0.append(hi)
+            gl.append(np.zeros(n_pi) if glo is None else glo)
+            gu.append(np.zeros(n_pi) if ghi is None else ghi)
+
+        us, ud = lay["pi_uref"], lay["pi_uref"] + 1
+        half_vs0 = 0.5 * pred.Vs0
+        # per-motor clamp: Vf = (Vs0 + Vs_tilde - Vd) / 2, Vb = (Vs0 + Vs_tilde + Vd) / 2
+        for k in range(N):
+            for sign in (-1.0, 1.0):  # Vf, Vb
+                row = np.zeros(n)
+                row[2 * k], row[2 * k + 1] = 0.5, 0.5 * sign
+                g = np.zeros(n_pi)
+                g[us], g[ud] = -0.5, -0.5 * sign
+                add(row, pred.v_min - half_vs0, pred.v_max - half_vs0, g, g.copy())
+        motor_rows = slice(0, 2 * N)
+
+        # soft pitch limit on z_1..z_N: |p_ref + dp_k| <= p_max + s_p. The slack
+        # variables are scaled, s = sw * s_var with sw = 1 / soft_weight, so that
+        # their cost coefficient and multipliers are O(1): a penalty weight of
+        # hundreds would otherwise dominate OSQP's relative tolerances
+        slack_p = nu
+        sw = 1.0 / cfg.soft_weight
+        ip = pred.p_index
+        soft_start = len(rows)
+        for k in cfg.pitch_points():
+            cg, cf = gam[k][ip], phi[k][ip]
+            g = np.zeros(n_pi)
+            g[:nc], g[lay["pi_pref"]] = -cf, -1.0
+            row = np.zeros(n)
+            row[:nu], row[slack_p] = cg, sw
+            add(row, -cfg.p_max, INF, g, np.zeros(n_pi))
+            row = np.zeros(n)
+            row[:nu], row[slack_p] = cg, -sw
+            add(row, -INF, cfg.p_max, np.zeros(n_pi), g.copy())
+        # soft elevation limit: e_k = e_0 + e_dot_ref t_k + de_k (true elevation)
+        slack_e = -1
+        if has_e:
+            slack_e = nu + 1
+            tb = cfg.block * cfg.dt
+            for k in cfg.e_points():
+                cg, cf = game[k][nc], phie[k][nc, :nc]
+                g = np.zeros(n_pi)
+                g[:nc], g[pi_e0], g[lay["pi_edot"]] = -cf, -1.0, -k * tb
+                row = np.zeros(n)
+                row[:nu], row[slack_e] = cg, sw
+                add(row, cfg.e_limits[0], INF, g, np.zeros(n_pi))
+                row = np.zeros(n)
+                row[:nu], row[slack_e] = cg, -sw
+                add(row, -INF, cfg.e_limits[1], np.zeros(n_pi), g.copy())
+        soft_rows = np.arange(soft_start, len(rows))
+        self.slack_rows = np.arange(len(rows), len(rows) + n - nu)
+        for j in range(nu, n):  # slacks >= 0
+            row = np.zeros(n)
+            row[j] = 1.0
+            add(row, 0.0, INF)
+        # optional input-rate limit: the first move over one loop step, then per block
+        if cfg.du_max is not None:
+            for k in range(N):
+                for i in range(2):
+                    row = np.zeros(n)
+                    row[2 * k + i] = 1.0
+                    if k == 0:
+                        step = cfg.du_max * cfg.dt
+                        g = np.zeros(n_pi)
+                        g[lay["pi_uprev"] + i], g[lay["pi_uref"] + i] = 1.0, -1.0
+                        add(row, -step, step, g, g.copy())
+                    else:
+                        row[2 * (k - 1) + i] = -1.0
+                        step = cfg.du_max * cfg.block * cfg.dt
+                        add(row, -step, step)
+
+        self.A = np.array(rows)
+        self.l0, self.u0 = np.array(l0), np.array(u0)
+        self.Gl, self.Gu = np.array(gl), np.array(gu)
+        self.q0 = np.zeros(n)
+        self.q0[nu:] = 1.0
+        self.layout = QpLayout(n_blocks=N, nc=nc, n=n, m=self.A.shape[0], slack_p=slack_p,
+                               slack_e=slack_e, motor_rows=motor_rows, **lay)
+        # soft-limit rows on the first two blocks' end states (anti-windup test)
+        early = set(k for k in (1, 2))
+        pts = [k for k in cfg.pitch_points() for _ in (0, 1)]
+        if has_e:
+            pts += [k for k in cfg.e_points() for _ in (0, 1)]
+        self.early_soft_rows = soft_rows[[i for i, k in enumerate(pts) if k in early]]
+        self._setup()
+
+    def _setup(self) -> None:
+        n = self.layout.n
+        p = np.zeros((n, n))
+        p[:2 * self.layout.n_blocks, :2 * self.layout.n_blocks] = self.H
+        # a small curvature on the slacks keeps the KKT system regular; the
+        # linear term (soft_weight) is what makes the penalty exact
+        for j in range(2 * self.layout.n_blocks, n):
+            p[j, j] = 1e-3 / self.cfg.soft_weight**2
+        self.solver = osqp.OSQP()
+        pi0 = np.zeros(self.layout.n_pi)
+        q, lo, hi = self.vectors(pi0)
+        self.solver.setup(sp.triu(sp.csc_matrix(p), format="csc"), q,
+                          sp.csc_matrix(self.A), lo, hi, **self.cfg.osqp)
+        # the compiled solver object behind the wrapper: update/solve/read
+        # without the wrapper's per-call Python bookkeeping (~20 us)
+        self._ext = self.solver._solver
+        self._sol = self._ext.solution  # persistent views: .x/.y read the current solution
+        self._info = self._ext.info
+        self.x = np.zeros(n)
+        self.y = np.zeros(self.layout.m)
+        self.iters = 0
+        self.status = SOLVED
+
+    def vectors(self, pi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, l, u) of the QP for parameter vector ``pi`` (n_pi,)."""
+        nc = self.layout.nc
+        q = self.q0.copy()
+        q[:2 * self.layout.n_blocks] = self.F @ pi[:nc]
+        lo = np.maximum(self.l0 + self.Gl @ pi, -INF)
+        hi = np.minimum(self.u0 + self.Gu @ pi, INF)
+        return q, lo, hi
+
+    def solve(self, pi: np.ndarray) -> int:
+        """Update the workspace for ``pi``, solve (warm-started), read the solution.
+
+        Returns the OSQP status value; ``self.x``, ``self.y``, ``self.iters``
+        hold the (possibly unconverged) iterate. Never raises for a bad status.
+        """
+        q, lo, hi = self.vectors(pi)
+        ext = self._ext
+        ext.update_data_vec(q=q, l=lo, u=hi)
+        ext.solve()
+        info = self._info
+        self.status = int(info.status_val)
+        self.iters = int(info.iter)
+        self.x = self._sol.x
+        self.y = self._sol.y
+        return self.status
+
+    def slack(self) -> tuple[float, float]:
+        """Largest soft-limit violations (pitch, elevation) of the last plan, rad."""
+        lay, sw = self.layout, 1.0 / self.cfg.soft_weight
+        se = self.x[lay.slack_e] * sw if lay.slack_e >= 0 else 0.0
+        return float(self.x[lay.slack_p] * sw), float(se)
+
+    def warm_start_unconstrained(self, dz0: np.ndarray) -> None:
+        """Start the next solve from the unconstrained optimum for dz_0 (no slack, y = 0).
+
+        Used when there is no previous solution (after a reset). The slack
+        bounds start at their multiplier when no limit is active (-soft_weight):
+        ADMM would otherwise take hundreds of iterations to build it up.
+        """
+        lay = self.layout
+        x = np.zeros(lay.n)
+        x[:2 * lay.n_blocks] = self.U_unc @ dz0
+        y = np.zeros(lay.m)
+        y[self.slack_rows] = -1.0
+        self.solver.warm_start(x=x, y=y)
+
+
+def _condense(a: np.ndarray, b: np.ndarray, n_blocks: int):
+    """Phi_k = A^k and Gamma_k (z_k = Phi_k z_0 + Gamma_k U), k = 0..N."""
+    nc = a.shape[0]
+    phi = np.zeros((n_blocks + 1, nc, nc))
+    gam = np.zeros((n_blocks + 1, nc, 2 * n_blocks))
+    phi[0] = np.eye(nc)
+    for k in range(1, n_blocks + 1):
+        phi[k] = a @ phi[k - 1]
+        gam[k] = a @ gam[k - 1]
+        gam[k][:, 2 * (k - 1):2 * k] = b
+    return phi, gam
