@@ -150,7 +150,7 @@ def config_header(params: RigParams, guid: str) -> str:
         f"#define HELI_VR_Y {layout.VR_Y}", f"#define HELI_VR_U {layout.VR_U}",
         f"#define HELI_VR_D {layout.VR_D}", f"#define HELI_VR_THETA {layout.VR_THETA}",
         f"#define HELI_VR_HMAX {layout.VR_HMAX}", f"#define HELI_VR_X {layout.VR_X}",
-        f"#define HELI_VR_DX {layout.VR_DX}",
+        f"#define HELI_VR_DX {layout.VR_DX}", f"#define HELI_VR_TIME {layout.VR_TIME}",
         f"#define HELI_H_MAX_START {_c_double(layout.H_MAX_DEFAULT)}",
     ]
     for key in ("tau_m", "v_min", "v_max", "m_c", "l_c", "m_p", "l_h"):
@@ -183,23 +183,32 @@ def _unit_defs() -> list[str]:
     return out
 
 
-def _dependencies(params: RigParams, variables: list[layout.Variable]):
-    """ModelStructure rows: (index, deps) for outputs and derivatives, from the Jacobian."""
+def dependency_vrs(params: RigParams) -> tuple[list, list]:
+    """ModelStructure from the Jacobian's pattern, by value reference.
+
+    Returns (outputs, derivatives), each a list of (vr, [vr of the states
+    and inputs it depends on]).
+    """
     lag = model.has_lag(params)
     nx = model.nx_of(lag)
     pat = jacobian_pattern(lag)
-    index = {v.vr: i + 1 for i, v in enumerate(variables)}
     cols = ([layout.VR_X + i for i in range(nx)] + [layout.VR_U + i for i in range(model.NU)]
             + [layout.VR_D + i for i in range(model.ND)])
-    rows_dx = [layout.VR_DX + i for i in range(nx)]
-    rows_y = [layout.VR_Y + i for i in range(6)]
 
     def deps(row):
-        return sorted(index[cols[j]] for j in np.flatnonzero(pat[row]))
+        return [cols[j] for j in np.flatnonzero(pat[row])]
 
-    outputs = [(index[vr], deps(nx + i)) for i, vr in enumerate(rows_y)]
-    derivs = [(index[vr], deps(i)) for i, vr in enumerate(rows_dx)]
+    outputs = [(layout.VR_Y + i, deps(nx + i)) for i in range(6)]
+    derivs = [(layout.VR_DX + i, deps(i)) for i in range(nx)]
     return outputs, derivs
+
+
+def _dependencies(params: RigParams, variables: list[layout.Variable]):
+    """ModelStructure rows for FMI 2: (index, deps) with 1-based variable indices."""
+    index = {v.vr: i + 1 for i, v in enumerate(variables)}
+    outputs, derivs = dependency_vrs(params)
+    return ([(index[vr], sorted(index[d] for d in ds)) for vr, ds in outputs],
+            [(index[vr], sorted(index[d] for d in ds)) for vr, ds in derivs])
 
 
 def model_description_fmi2(params: RigParams, guid: str) -> str:

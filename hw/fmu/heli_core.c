@@ -142,20 +142,25 @@ const double *heli_jacobian(HeliModel *m) {
     return m->jac;
 }
 
+/* base <= vr < base + n, in unsigned arithmetic (vr - base wraps when vr < base) */
+static int in_range(unsigned int vr, unsigned int base, unsigned int n) {
+    return vr - base < n;
+}
+
 int heli_vr_kind(unsigned int vr, int *index) {
-    if (vr >= HELI_VR_Y && vr < HELI_VR_Y + HELI_NY) {
+    if (in_range(vr, HELI_VR_Y, HELI_NY)) {
         *index = (int)(vr - HELI_VR_Y);
         return HELI_KIND_OUTPUT;
     }
-    if (vr >= HELI_VR_U && vr < HELI_VR_U + HELI_NU) {
+    if (in_range(vr, HELI_VR_U, HELI_NU)) {
         *index = (int)(vr - HELI_VR_U);
         return HELI_KIND_INPUT;
     }
-    if (vr >= HELI_VR_D && vr < HELI_VR_D + HELI_ND) {
+    if (in_range(vr, HELI_VR_D, HELI_ND)) {
         *index = (int)(vr - HELI_VR_D);
         return HELI_KIND_DIST;
     }
-    if (vr >= HELI_VR_THETA && vr < HELI_VR_THETA + HELI_NTHETA) {
+    if (in_range(vr, HELI_VR_THETA, HELI_NTHETA)) {
         *index = (int)(vr - HELI_VR_THETA);
         return HELI_KIND_PARAM;
     }
@@ -163,11 +168,11 @@ int heli_vr_kind(unsigned int vr, int *index) {
         *index = 0;
         return HELI_KIND_HMAX;
     }
-    if (vr >= HELI_VR_X && vr < HELI_VR_X + HELI_NX) {
+    if (in_range(vr, HELI_VR_X, HELI_NX)) {
         *index = (int)(vr - HELI_VR_X);
         return HELI_KIND_STATE;
     }
-    if (vr >= HELI_VR_DX && vr < HELI_VR_DX + HELI_NX) {
+    if (in_range(vr, HELI_VR_DX, HELI_NX)) {
         *index = (int)(vr - HELI_VR_DX);
         return HELI_KIND_DERIV;
     }

@@ -12,6 +12,7 @@ Value references::
     199      parameter h_max, the largest RK4 sub-step inside doStep
     200-207  states x_p ... x_lambda_dot (, x_vf, x_vb): true angles and rates
     300-307  their derivatives der(x_...)
+    999      time (FMI 3.0 only, the independent variable)
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ VR_THETA = 100
 VR_HMAX = 199
 VR_X = 200
 VR_DX = 300
+VR_TIME = 999  # FMI 3 only: the independent variable
 
 #: Default largest RK4 sub-step in doStep: the Python simulator's step.
 H_MAX_DEFAULT = 0.002
