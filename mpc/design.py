@@ -58,10 +58,13 @@ MODE_TRACKED = {
     Mode.PITCH_ERATE: ((State.P, Ref.P), (State.E_DOT, Ref.E_DOT)),
     Mode.TRAVEL: ((State.LAMBDA, Ref.LAMBDA), (State.E_DOT, Ref.E_DOT)),
 }
-#: Travel weights: pitch is an internal state here, so it is weighted lightly;
-#: travel and its integral set the speed (tuned on the report's model for a
-#: travel step settling in about 5 s without hitting the pitch limit).
-Q_TRAVEL = np.diag([10.0, 1.0, 40.0, 20.0, 10.0, 1.0, 100.0])
+#: Travel weights on [p, p_dot, e_dot, lambda, lambda_dot, gamma_lambda, gamma_e]:
+#: pitch is an internal state here, so it is weighted lightly; travel and its
+#: rate set a well-damped travel loop (poles near -0.8 +- 0.6j rad/s, like the
+#: cascade of :class:`mpc.travel.TravelLQR`). The travel integral is weighted
+#: only enough for the Riccati equation (1e-3): on a 3 rad step it winds up
+#: while pitch sits at its limit, and with weight 1 it overshot by 1.4 rad.
+Q_TRAVEL = np.diag([10.0, 1.0, 40.0, 20.0, 20.0, 1e-3, 100.0])
 
 
 @dataclass(frozen=True)
@@ -81,7 +84,9 @@ class MpcConfig:
     soft_weight
         Exact-penalty weight on the largest violation of each soft limit over
         the horizon (cost units per rad): above the constraint multipliers,
-        the soft limit holds whenever it can.
+        the soft limit holds whenever it can. 300 held the pitch limit in the
+        pitch steps but let a 3 rad travel step reach 0.95 rad of pitch
+        (its multipliers grow with the travel error); 3000 holds both.
     soft_dense, soft_stride, e_stride
         Where the soft limits are imposed: pitch after each of the first
         ``soft_dense`` blocks, then every ``soft_stride``-th block and the last;
@@ -100,7 +105,7 @@ class MpcConfig:
     R: np.ndarray | None = None
     p_max: float = 0.5
     e_limits: tuple[float, float] | None = (-0.45, 0.45)
-    soft_weight: float = 300.0
+    soft_weight: float = 3000.0
     soft_dense: int = 8
     soft_stride: int = 2
     e_stride: int = 3
