@@ -113,11 +113,25 @@ def jacobian_pattern(motor_lag: bool) -> np.ndarray:
     return np.array(ca.DM(sp, 1).full(), dtype=bool)
 
 
+#: Wrapped around the generated C: its functions (and CasADi's helpers) stay
+#: internal to the FMU binary even when rebuilt without -fvisibility=hidden.
+HIDE_BEGIN = ("/* helilab: everything in this file is internal to the FMU binary; only the\n"
+              " * fmi* functions of the wrapper are exported. The system header comes\n"
+              " * first so that libm's functions keep their default visibility. */\n"
+              "#include <math.h>\n"
+              "#if defined(__GNUC__)\n#pragma GCC visibility push(hidden)\n#endif\n")
+HIDE_END = "\n#if defined(__GNUC__)\n#pragma GCC visibility pop\n#endif\n"
+
+
 def generate_model_c(motor_lag: bool, out_dir: Path) -> None:
+    """heli_model.c/.h: CasADi's code for :func:`model_functions`, nothing added but
+    the visibility pragmas around it."""
     cg = ca.CodeGenerator("heli_model.c", {"with_header": True, "casadi_int": "long long int"})
     for f in model_functions(motor_lag):
         cg.add(f)
     cg.generate(str(out_dir) + os.sep)
+    c_file = out_dir / "heli_model.c"
+    c_file.write_text(HIDE_BEGIN + c_file.read_text() + HIDE_END)
 
 
 # --- heli_config.h ---------------------------------------------------------------------

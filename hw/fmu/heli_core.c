@@ -7,6 +7,11 @@
 
 #include "heli_model.h"
 
+/* internal to the FMU binary: only the wrapper's fmi* functions are exported */
+#if defined(__GNUC__)
+#pragma GCC visibility push(hidden)
+#endif
+
 void heli_init(HeliModel *m) {
     memset(m, 0, sizeof(*m));
     memcpy(m->s.theta, heli_theta_start, sizeof(m->s.theta));
@@ -227,3 +232,7 @@ int heli_set_real(HeliModel *m, unsigned int vr, double value, char *why, size_t
     heli_touch(m);
     return 0;
 }
+
+#if defined(__GNUC__)
+#pragma GCC visibility pop
+#endif

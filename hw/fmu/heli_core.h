@@ -13,6 +13,10 @@
 
 #include "heli_config.h"
 
+#if defined(__GNUC__)
+#pragma GCC visibility push(hidden)
+#endif
+
 #ifndef casadi_int
 #define casadi_int long long int
 #endif
@@ -89,5 +93,9 @@ int heli_set_real(HeliModel *m, unsigned int vr, double value, char *why, size_t
 #define HELI_KIND_HMAX 4
 #define HELI_KIND_STATE 5
 #define HELI_KIND_DERIV 6
+
+#if defined(__GNUC__)
+#pragma GCC visibility pop
+#endif
 
 #endif

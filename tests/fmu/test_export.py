@@ -44,11 +44,35 @@ def test_only_fmi2_symbols_exported_and_libm_linked(heli_fmu, tmp_path):
 
 
 def test_sources_rebuild_to_a_working_library(heli_fmu, tmp_path):
-    """The sources/ folder is enough to rebuild the binary (what another host does)."""
+    """sources/ alone rebuilds the binary, with a plain compiler call (what another host does)."""
     zipfile.ZipFile(heli_fmu).extractall(tmp_path)
+    src = tmp_path / "sources"
     out = tmp_path / "rebuilt.so"
-    export.compile_library(tmp_path / "sources", 2, out)
-    assert exported_symbols(out) == exported_symbols(tmp_path / "binaries/linux64/heli.so")
+    cmd = ["gcc", "-shared", "-fPIC", "-O2", f"-I{src}", *map(str, sorted(src.glob("*.c"))),
+           "-o", str(out), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    syms = exported_symbols(out)
+    assert syms is None or syms == exported_symbols(tmp_path / "binaries/linux64/heli.so")
+    # the rebuilt library runs: load it in place of the shipped one and step it
+    shutil.copyfile(out, tmp_path / "binaries/linux64/heli.so")
+    fmu, tmp = open_fmu_dir(tmp_path)
+    fmu.setupExperiment()
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.setReal([layout.VR_U, layout.VR_U + 1], [5.0, 5.0])
+    fmu.doStep(0.0, 0.1)
+    assert fmu.getReal([layout.VR_Y + 3])[0] > 0  # full thrust lifts the arm: e_dot > 0
+    fmu.freeInstance()
+
+
+def open_fmu_dir(root):
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(root / "modelDescription.xml"))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(root), modelIdentifier="heli")
+    fmu.instantiate()
+    return fmu, root
 
 
 def test_every_rigparams_field_is_a_tunable_parameter_with_its_unit(heli_fmu):
