@@ -240,9 +240,12 @@ def run(fmu: str | os.PathLike, controller: _sim.Controller, cfg: _sim.RunConfig
         x_hat = np.zeros(6)
         for k in range(n):
             tk = k * dt
-            _, x = plant.outputs_and_state()
-            xs[k] = x
-            mx[:] = x[:6]
+            y, x = plant.outputs_and_state()
+            xs[k] = x  # the true state, for the log only
+            # the controller side sees the FMU's outputs: encoder angles through the
+            # rig's rate filter (y[E] = e_true - e_offset, so add e_offset back)
+            mx[:] = y
+            mx[model.State.E] = y[layout.Out.E] + p.e_offset
             meas_fn.call()
             meas[k] = mout
             mzf[:] = mzn

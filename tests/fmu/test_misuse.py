@@ -171,3 +171,16 @@ def test_1000_instantiate_free_cycles_do_not_grow_memory(heli_fmu):
     finally:
         fmu.freeLibrary()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def test_diverging_state_fails_the_step_without_taking_it(cs_instance, recorder):
+    """A (valid) absurdly small inertia makes RK4 overflow: fmi2Error, state kept."""
+    cs_instance.setupExperiment()
+    cs_instance.setReal([VR_JP], [5e-324])  # > 0, so valid: torque / J_p = inf
+    cs_instance.enterInitializationMode()
+    cs_instance.exitInitializationMode()
+    cs_instance.setReal([layout.VR_U, layout.VR_U + 1], [-5.0, 5.0])
+    x_before = cs_instance.getReal([layout.VR_X + i for i in range(6)])
+    _raises_error(recorder, cs_instance.doStep, 0.0, 0.002, match="became non-finite")
+    assert cs_instance.getReal([layout.VR_X + i for i in range(6)]) == x_before
+    _raises_error(recorder, cs_instance.doStep, 0.0, 0.002, match="not allowed in state StepFailed")
