@@ -62,12 +62,21 @@ class KalmanEstimator:
 
     def reset(self) -> None:
         self.filter.reset()
+        self._xdot[:] = 0.0
 
     def step(self, t: float, u: np.ndarray, meas: np.ndarray, imu) -> np.ndarray:
         w = model_input(u, self.design)
         f = self.filter
         if self.fast:
-            y = None if imu is None else measurement(imu, self.bias, f.x[0], f.x[2])
+            # the fused step needs y before it runs: convert at the prediction, with the
+            # model's accelerations over the step (not the corrections, which are noise)
+            y = None
+            if imu is not None:
+                xp = self.model.A @ f.x + self.model.B @ w
+                self._xdot[3] = (xp[3] - f.x[3]) / self.dt
+                self._xdot[5] = (xp[5] - f.x[5]) / self.dt
+                kin = kinematic_force(xp, self._xdot, self.design.l_h, self.design.g)
+                y = measurement(imu, self.bias, xp[0], xp[2], kin)
             f.step(w, y)
         else:
             self._prev[:] = f.x
