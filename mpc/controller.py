@@ -11,8 +11,9 @@ is timed (update + solve + read) and every fallback is counted by cause;
 :meth:`MpcController.stats` returns them. :meth:`step` never raises.
 
 Integral action uses conditional integration: the integrators hold while
-the first move sits on a motor clamp or a soft limit is active near the
-start of the horizon, so they do not wind up against a limit.
+the first move sits on a motor clamp or a soft limit binds anywhere in the
+plan, so they do not wind up against a limit that keeps the output from its
+reference.
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ class MpcController:
         self._ch = list(self.pred.ref_channels)
         self._tb = self.cfg.block * self.cfg.dt
         lay = self.qp.layout
-        self._early = self.qp.early_soft_rows
+        self._soft = self.qp.soft_rows
         self._nc = lay.nc
         self._pi = np.zeros(lay.n_pi)
         self.reset()
@@ -232,10 +233,10 @@ class MpcController:
         return bool(np.any(v <= pr.v_min + 1e-3) or np.any(v >= pr.v_max - 1e-3))
 
     def _soft_active(self) -> bool:
-        """A soft limit binding in the first two blocks (its multiplier is nonzero)."""
-        if self._early.size == 0:
+        """A soft limit binding anywhere in the plan (its multiplier is nonzero)."""
+        if self._soft.size == 0:
             return False
-        return bool(np.max(np.abs(self.qp.y[self._early])) > 1e-2)
+        return bool(np.max(np.abs(self.qp.y[self._soft])) > 1e-2)
 
     def _plan_or_hover(self, t: float) -> tuple[np.ndarray, Source]:
         """The previous plan at time t while it lasts, else the design's hover input."""

@@ -181,12 +181,7 @@ class CondensedQp:
         self.q0[nu:] = 1.0
         self.layout = QpLayout(n_blocks=N, nc=nc, n=n, m=self.A.shape[0], slack_p=slack_p,
                                slack_e=slack_e, motor_rows=motor_rows, **lay)
-        # soft-limit rows on the first two blocks' end states (anti-windup test)
-        early = set(k for k in (1, 2))
-        pts = [k for k in cfg.pitch_points() for _ in (0, 1)]
-        if has_e:
-            pts += [k for k in cfg.e_points() for _ in (0, 1)]
-        self.early_soft_rows = soft_rows[[i for i, k in enumerate(pts) if k in early]]
+        self.soft_rows = soft_rows  # pitch then elevation rows (anti-windup test)
         self._setup()
 
     def _setup(self) -> None:

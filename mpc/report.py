@@ -1,0 +1,175 @@
+"""The comparison's outputs: metrics table (Markdown, JSON), plots (PNG), one HTML page.
+
+Every file is written atomically (temp file + rename), so a failed run
+never leaves a half-written output.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from hw.params import atomic_write_text
+from mpc.compare import LQR, MPC, ScenarioResult
+
+TIMING_KEYS = ("median_us", "p99_us", "max_us", "over_2ms", "mean_iters", "max_iters",
+               "fallback_plan", "fallback_lqr", "cause_max_iter", "over_2ms_preempted")
+
+
+def _num(v) -> float | None:
+    return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
+
+
+def to_json(results: list[ScenarioResult], meta: dict) -> dict:
+    """Everything measured, JSON-ready (nan -> null)."""
+    rows = []
+    for r in results:
+        row = {"scenario": r.scenario.name, "title": r.scenario.title, "plant": r.plant,
+               "baseline": r.lqr_name, "expect_active": r.scenario.expect_active,
+               "note": r.note}
+        if not r.skipped:
+            row["metrics"] = {}
+            for ctrl, m in r.metrics.items():
+                d = m.as_dict()
+                row["metrics"][ctrl] = {k: ({kk: _num(vv) for kk, vv in v.items()}
+                                            if isinstance(v, dict) else _num(v))
+                                        for k, v in d.items()}
+            row["mpc_timing"] = {k: _num(v) for k, v in r.mpc_timing.items()}
+            row["iae_ratio_mpc_over_lqr"] = _num(r.primary_iae(MPC) / r.primary_iae(LQR))
+        rows.append(row)
+    return {"meta": meta, "scenarios": rows}
+
+
+def _f(v, fmt="{:.4g}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v)
+
+
+def to_markdown(results: list[ScenarioResult], meta: dict) -> str:
+    """Two tables: control metrics per scenario and controller, MPC timing per scenario."""
+    lines = [f"# MPC vs LQR: {meta.get('design', '')} design", ""]
+    for k, v in meta.items():
+        lines.append(f"- {k}: {v}")
+    lines += ["", "## Control", "",
+              "| scenario | ctrl | IAE (primary) | IAE (2nd) | overshoot | settling s | "
+              "ss error | sat s | max abs p rad | p viol rad | e viol rad | effort V^2 s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        if r.skipped:
+            lines.append(f"| {r.scenario.name} | - | {r.note} | | | | | | | | | |")
+            continue
+        ch = [c[0] for c in r.scenario.channels]
+        for ctrl in (MPC, LQR):
+            m = r.metrics[ctrl]
+            name = ctrl if ctrl == MPC else r.lqr_name
+            lines.append(
+                f"| {r.scenario.name} | {name} | {_f(m.iae[ch[0]])} | {_f(m.iae[ch[1]])} | "
+                f"{_f(m.overshoot, '{:.1%}')} | {_f(m.settling, '{:.2f}')} | "
+                f"{_f(m.ss_error)} | {_f(m.sat_time, '{:.3f}')} | {_f(m.max_abs_p, '{:.3f}')} | "
+                f"{_f(m.p_violation, '{:.3f}')} | {_f(m.e_violation, '{:.3f}')} | "
+                f"{_f(m.effort, '{:.2f}')} |")
+    lines += ["", "## MPC step time (update + solve + read, wall clock)", "",
+              "| scenario | " + " | ".join(TIMING_KEYS) + " |",
+              "|---|" + "---|" * len(TIMING_KEYS)]
+    for r in results:
+        if r.skipped:
+            continue
+        lines.append(f"| {r.scenario.name} | "
+                     + " | ".join(_f(r.mpc_timing.get(k), "{:.4g}") for k in TIMING_KEYS) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _atomic_bytes(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def plot(result: ScenarioResult, path: Path, p_max: float) -> None:
+    """PNG of one scenario: tracked outputs, pitch with its limit, motor commands."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = result.scenario
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    colors = {MPC: "tab:blue", LQR: "tab:orange"}
+    for ctrl, log in result.logs.items():
+        s, t = log.signals, log.t
+        lab = ctrl if ctrl == MPC else result.lqr_name
+        for ax, (y, r) in zip(axes[:2], sc.channels, strict=True):
+            ax.plot(t, s[y], color=colors[ctrl], label=lab)
+            ax.plot(t, s[r], color="k", lw=0.8, ls="--")
+            ax.set_ylabel(y)
+        axes[2].plot(t, s["x_p"], color=colors[ctrl], label=lab)
+        axes[3].plot(t, s["Vf"], color=colors[ctrl], lw=0.8, label=f"{lab} Vf")
+        axes[3].plot(t, s["Vb"], color=colors[ctrl], lw=0.8, ls=":", label=f"{lab} Vb")
+    for v in (-p_max, p_max):
+        axes[2].axhline(v, color="r", lw=0.8, ls="--")
+    axes[2].set_ylabel("p (rad), limit dashed")
+    axes[3].axhline(5.0, color="r", lw=0.8, ls="--")
+    axes[3].axhline(-5.0, color="r", lw=0.8, ls="--")
+    axes[3].set_ylabel("command V")
+    axes[3].set_xlabel("t (s)")
+    axes[0].set_title(f"{sc.title} (plant {result.plant})")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    _atomic_bytes(path, lambda tmp: fig.savefig(tmp, dpi=80, format="png"))
+    plt.close(fig)
+
+
+def to_html(results: list[ScenarioResult], markdown: str, pngs: dict[str, str]) -> str:
+    """One page: the metrics tables (as preformatted Markdown) and every plot."""
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>MPC vs LQR</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
+             "pre{font-size:11px;overflow-x:auto}</style></head><body>",
+             "<h1>MPC vs LQR on the nonlinear plant</h1>",
+             f"<pre>{html.escape(markdown)}</pre>"]
+    for r in results:
+        parts.append(f"<h2>{html.escape(r.scenario.name)}: {html.escape(r.scenario.title)}</h2>")
+        if r.skipped:
+            parts.append(f"<p>{html.escape(r.note)}</p>")
+        elif r.scenario.name in pngs:
+            parts.append(f"<img src='{html.escape(pngs[r.scenario.name])}' width='900'>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_all(results: list[ScenarioResult], out: Path, meta: dict, p_max: float) -> dict:
+    """Write metrics.md, metrics.json, <scenario>.png and index.html into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    pngs = {}
+    for r in results:
+        if not r.skipped:
+            name = f"{r.scenario.name}.png"
+            plot(r, out / name, p_max)
+            pngs[r.scenario.name] = name
+    md = to_markdown(results, meta)
+    data = to_json(results, meta)
+    atomic_write_text(out / "metrics.md", md)
+    atomic_write_text(out / "metrics.json", json.dumps(data, indent=2, default=_default))
+    atomic_write_text(out / "index.html", to_html(results, md, pngs))
+    return data
+
+
+def _default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
