@@ -186,3 +186,22 @@ def test_several_instances_in_one_process_are_independent(heli_fmu, tmp_path):
     np.testing.assert_allclose(got[1], sim.simulate_inputs(p2, x0, u)[-1], rtol=0, atol=TOL)
     np.testing.assert_array_equal(got[0], got[2])
     assert np.max(np.abs(got[0] - got[1])) > 1e-3  # the parameters did differ
+
+
+def test_model_exchange_with_fmpys_own_variable_step_solver(heli_fmu):
+    """fmpy's CVode on the ME interface agrees with hw.sim's RK4 to RK4's own error."""
+    from fmpy import simulate_fmu
+
+    p = params.preset("report_2019")
+    x0 = model.rest_state(p, e_encoder=0.05, p=0.1)
+    names = layout.state_names(6)
+    const_u = np.array([(0.0, 3.0, 4.5)], dtype=[("time", float), ("Vf", float), ("Vb", float)])
+    res = simulate_fmu(str(heli_fmu), fmi_type="ModelExchange", solver="CVode",
+                       relative_tolerance=1e-10, stop_time=2.0, output_interval=0.002,
+                       start_values=dict(zip(names, map(float, x0), strict=True)),
+                       output=names, input=const_u)
+    got = np.column_stack([res[nm] for nm in names])
+    ref = sim.simulate_inputs(p, x0, np.tile([3.0, 4.5], (1000, 1)))
+    # RK4 at 2 ms is accurate to ~1e-8 here (measured 1.1e-8); CVode at rtol 1e-10
+    np.testing.assert_allclose(got, ref[:got.shape[0]], rtol=0, atol=1e-6)
+    assert np.ptp(ref[:, model.State.P]) > 0.5  # a real motion, not a resting arm
