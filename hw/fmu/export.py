@@ -58,6 +58,9 @@ LOG_CATEGORIES = (("logStatusError", "errors with their reason"),
                   ("logCalls", "every FMI call (debug logging on)"))
 SOURCES = ("heli_model.c", "heli_core.c")
 HEADERS = ("heli_model.h", "heli_core.h", "heli_config.h")
+#: The hand-written FMI layer of each version (C files are compiled, headers copied).
+WRAPPER_FILES = {2: ("fmi2_wrapper.c",),
+                 3: ("fmi3_wrapper.c", "fmi3_unused.c", "fmi3_instance.h")}
 FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
                3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 DEFAULT_STOP_TIME = 10.0
@@ -228,7 +231,7 @@ def _dependencies(params: RigParams, variables: list[layout.Variable]):
 def model_description_fmi2(params: RigParams, guid: str) -> str:
     lag = model.has_lag(params)
     vs = layout.variables(model.theta_of(params), model.rest_state(params))
-    files = "".join(f'<File name="{f}"/>' for f in (*SOURCES, "fmi2_wrapper.c"))
+    files = "".join(f'<File name="{f}"/>' for f in (*SOURCES, *wrapper_sources(2)))
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     caps = dict(modelIdentifier=layout.MODEL_IDENTIFIER, canGetAndSetFMUstate="true",
                 canSerializeFMUstate="true", providesDirectionalDerivative="true",
@@ -293,6 +296,11 @@ def fmi_header_dir() -> Path:
     return d
 
 
+def wrapper_sources(fmi: int) -> tuple[str, ...]:
+    """The C files of the FMI layer of version ``fmi``."""
+    return tuple(f for f in WRAPPER_FILES[fmi] if f.endswith(".c"))
+
+
 def _template(name: str) -> str:
     return resources.files("hw.fmu").joinpath(name).read_text()
 
@@ -302,13 +310,12 @@ VERSION_SCRIPT = "{{\n  global: {prefix}*;\n  local: *;\n}};\n"
 
 def compile_library(src: Path, fmi: int, out: Path) -> None:
     """Compile the sources in ``src`` into the shared library ``out``."""
-    wrapper = f"fmi{fmi}_wrapper.c"
     vscript = src.parent / "exports.map"
     vscript.write_text(VERSION_SCRIPT.format(prefix=f"fmi{fmi}"))
     cmd = [c_compiler(), "-O2", "-std=gnu11", "-fPIC", "-shared", "-fvisibility=hidden",
            "-DCASADI_SYMBOL_EXPORT=", "-Wall", "-Wno-unused-parameter",
            "-Wno-unused-variable", "-Wno-unused-function", f"-I{src}",
-           *(str(src / f) for f in (*SOURCES, wrapper)),
+           *(str(src / f) for f in (*SOURCES, *wrapper_sources(fmi))),
            f"-Wl,--version-script={vscript}", "-Wl,-z,defs", "-o", str(out), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -318,7 +325,7 @@ def compile_library(src: Path, fmi: int, out: Path) -> None:
 def _guid(params: RigParams, fmi: int) -> str:
     h = hashlib.sha256()
     h.update(repr((fmi, model.theta_of(params).tolist(), model.has_lag(params))).encode())
-    for name in ("heli_core.c", "heli_core.h", f"fmi{fmi}_wrapper.c"):
+    for name in ("heli_core.c", "heli_core.h", *WRAPPER_FILES[fmi]):
         h.update(_template(name).encode())
     h.update(ca.__version__.encode())
     return "{" + str(uuid.UUID(h.hexdigest()[:32])) + "}"
@@ -332,7 +339,7 @@ def build_tree(params: RigParams, root: Path, fmi: int = 2) -> str:
     src.mkdir(parents=True)
     generate_model_c(lag, src)
     (src / "heli_config.h").write_text(config_header(params, guid))
-    for name in ("heli_core.c", "heli_core.h", f"fmi{fmi}_wrapper.c"):
+    for name in ("heli_core.c", "heli_core.h", *WRAPPER_FILES[fmi]):
         (src / name).write_text(_template(name))
     hdr = fmi_header_dir()
     for name in FMI_HEADERS[fmi]:

@@ -75,9 +75,9 @@ def model_description_fmi3(params: RigParams, guid: str) -> str:
 
 def build_description_fmi3() -> str:
     """sources/buildDescription.xml: how to rebuild the binary from sources/."""
-    from hw.fmu.export import SOURCES
+    from hw.fmu.export import SOURCES, wrapper_sources
 
-    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in (*SOURCES, "fmi3_wrapper.c"))
+    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in (*SOURCES, *wrapper_sources(3)))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n'
             '<fmiBuildDescription fmiVersion="3.0">\n'
             f'  <BuildConfiguration modelIdentifier="{layout.MODEL_IDENTIFIER}">\n'

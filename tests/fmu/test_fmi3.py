@@ -110,3 +110,17 @@ def test_bad_use_fmi3(slave3):
     fmu.setFMUState(fmu.deserializeFMUState(blob))
     fmu.doStep(0.002, 0.002)
     assert fmu.getFloat64([layout.VR_X + i for i in range(6)]) == x1  # bit for bit
+
+
+def test_fmi3_sources_rebuild_with_a_plain_compiler_call(fmu3, tmp_path):
+    import subprocess
+
+    zipfile.ZipFile(fmu3).extractall(tmp_path)
+    src = tmp_path / "sources"
+    out = tmp_path / "rebuilt.so"
+    proc = subprocess.run(["gcc", "-shared", "-fPIC", "-O2", f"-I{src}",
+                           *map(str, sorted(src.glob("*.c"))), "-o", str(out), "-lm"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    syms = exported_symbols(out)
+    assert syms is None or syms == exported_symbols(tmp_path / "binaries/x86_64-linux/heli.so")
