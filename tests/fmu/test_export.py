@@ -120,3 +120,18 @@ def test_export_rejects_bad_input(tmp_path):
     with pytest.raises(ConfigError, match="J_p must be > 0"):
         export.export_fmu(bad, tmp_path / "x.fmu")
     assert not (tmp_path / "x.fmu").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake")
+def test_fmpy_compile_rebuilds_from_sources_and_passes_the_check(heli_fmu, tmp_path):
+    """Another tool's build (fmpy's CMake project from the SourceFiles list) works too."""
+    import sys
+
+    fmu = tmp_path / "rebuilt.fmu"
+    shutil.copyfile(heli_fmu, fmu)
+    proc = subprocess.run([sys.executable, "-m", "fmpy", "compile", str(fmu)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    rep = check_fmu(fmu, duration=0.5)
+    assert rep.ok, rep.problems
