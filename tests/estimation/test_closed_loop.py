@@ -91,3 +91,14 @@ def test_estimator_ignores_encoder_measurement():
         est.reset()
         outs.append([est.step(k * sim.PLANT_DT, u, meas, s) for k, s in enumerate(samples)])
     np.testing.assert_array_equal(outs[0], outs[1])
+
+
+@pytest.mark.slow
+def test_model_mismatch_breaks_prediction_not_the_filter():
+    """Plant 5 % stronger motors, damping and friction the design lacks (section 5.2)."""
+    design = params.preset("heli_3_10")
+    plant = design.with_(Kf=design.Kf * 1.05, d_p=0.02, d_e=0.05, c_p=0.005, c_e=0.02)
+    enc = _iae(plant, design, "encoders")[0]
+    # measured: Kalman 1.05x, prediction only 5.0x the encoder-fed IAE
+    assert _iae(plant, design, "kalman")[0] <= 1.2 * enc
+    assert _iae(plant, design, "predict")[0] >= 2.0 * enc
