@@ -95,3 +95,51 @@ def test_mistuned_filter_fails_nees():
     c = tuning.nees_consistency(errs, covs)
     assert c.overall > c.band[1]
     assert nis.mean() > tuning.chi2_band(5, N_RUNS)[1]
+
+
+@pytest.mark.slow
+def test_nees_on_the_nonlinear_plant():
+    """50 seeded closed-loop runs on the nonlinear plant, each with its own IMU unit.
+
+    The filter's model is linear, its IMU bias is a 2 s calibration and the
+    truth includes the head's own accelerations, so this is the honest case:
+    the mean NEES of the five observable states (lambda is not) stays inside
+    its 95 % band. Measured: 4.74 in [4.16, 5.91]; 84 % of the steps inside.
+    """
+    import math
+
+    from estimation import factory, offline
+    from estimation.estimators import KalmanEstimator
+    from hw import model as hw_model
+    from hw import references as refs
+    from hw import sim
+    from mpc.baseline import LQRI
+
+    plant = params.preset("heli_3_10")
+    names = ("p", "p_dot", "e", "e_dot", "lambda", "lambda_dot")
+    obs = [0, 1, 2, 3, 5]
+    errs, covs = [], []
+    for run in range(N_RUNS):
+        est, imu = factory.make_estimator("kalman", plant, seed=run)
+        cfg = sim.RunConfig(duration=4.0,
+                            references=refs.References(p=refs.step(math.radians(17.2), 1.0)),
+                            e0=-plant.e_offset, seed=100 + run)
+        log = sim.run(plant, LQRI(plant), cfg, imu=imu)
+        truth = np.column_stack([log.signals[f"x_{n}"] for n in names])
+        truth[:, 2] -= plant.e_offset
+        kf = KalmanEstimator(est.model, plant, est.bias, P0=np.eye(6) * 1e-4)
+        kf.reset()
+        raw = np.column_stack([log.signals[n] for n in imu.names])
+        u = offline.log_commands(log)
+        prev = hw_model.hover_input(plant)
+        xs, Ps = np.empty((log.t.size, 6)), np.empty((log.t.size, 6, 6))
+        for k in range(log.t.size):
+            sample = None if np.all(np.isnan(raw[k])) else raw[k]
+            xs[k] = kf.step(0.0, prev, None, sample)
+            Ps[k] = kf.filter.P
+            prev = u[k]
+        errs.append((xs - truth)[250:, obs])  # after 0.5 s of start-up
+        covs.append(Ps[250:][:, obs][:, :, obs])
+    c = tuning.nees_consistency(np.array(errs), np.array(covs))
+    assert c.band[0] <= c.overall <= c.band[1]
+    assert c.inside >= 0.75  # measured 0.84: steps correlated over ~1 s, bias per unit
