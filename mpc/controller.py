@@ -18,6 +18,7 @@ reference.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from enum import IntEnum
@@ -177,8 +178,9 @@ class MpcController:
     def _step(self, t, x_hat, r):
         pr, lay = self.pred, self.qp.layout
         x_hat, r = np.asarray(x_hat, float), np.asarray(r, float)
-        if x_hat.shape != (6,) or r.shape != (4,) or not (
-                np.all(np.isfinite(x_hat)) and np.all(np.isfinite(r))):
+        # x.x is finite iff every entry is (one reduction instead of two np.all)
+        if x_hat.shape != (6,) or r.shape != (4,) or not math.isfinite(
+                float(x_hat @ x_hat + r @ r)):
             # never feed garbage to the solver (it would poison the warm start)
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
         dz, z_ref, u_ref, r_t, x = self._deviation(x_hat, r)
@@ -198,7 +200,7 @@ class MpcController:
         # "solved inaccurate" met 10x the tolerances: a usable move, not a failure
         if status != SOLVED and status != SOLVED_INACCURATE:
             cause = Cause.MAX_ITER if status == MAX_ITER else Cause.STATUS
-        elif not np.all(np.isfinite(sol)):
+        elif not math.isfinite(float(sol @ sol)):
             cause = Cause.NONFINITE
         if cause == Cause.NONE:
             du = sol[:2 * lay.n_blocks].reshape(lay.n_blocks, 2)
@@ -212,7 +214,7 @@ class MpcController:
             else:
                 u, src = u_ref - pr.K @ dz, Source.LQR
         v = self._to_motors(u)
-        if not np.all(np.isfinite(v)):
+        if not math.isfinite(float(v[0] + v[1])):
             return (*self._plan_or_hover(t), Cause.NONFINITE, self.qp.iters)
         # conditional integration (anti-windup), eq. (20) by forward Euler otherwise
         frozen = src != Source.QP or self._on_clamp(v) or self._soft_active()
@@ -223,20 +225,24 @@ class MpcController:
     def _to_motors(self, u: np.ndarray) -> np.ndarray:
         """[Vs_tilde, Vd] -> clamped [Vf, Vb]; remembers the applied [Vs_tilde, Vd]."""
         pr = self.pred
-        vs = pr.Vs0 + u[0]
-        v = np.clip(np.array([(vs - u[1]) / 2.0, (vs + u[1]) / 2.0]), pr.v_min, pr.v_max)
-        self._u_prev = np.array([v[0] + v[1] - pr.Vs0, v[1] - v[0]])
-        return v
+        vs, vd = pr.Vs0 + float(u[0]), float(u[1])
+        # scalar clamps: cheaper than numpy on two numbers (NaN passes through)
+        vf = min(max((vs - vd) / 2.0, pr.v_min), pr.v_max)
+        vb = min(max((vs + vd) / 2.0, pr.v_min), pr.v_max)
+        self._u_prev = np.array([vf + vb - pr.Vs0, vb - vf])
+        return np.array([vf, vb])
 
     def _on_clamp(self, v: np.ndarray) -> bool:
-        pr = self.pred
-        return bool(np.any(v <= pr.v_min + 1e-3) or np.any(v >= pr.v_max - 1e-3))
+        lo, hi = self.pred.v_min + 1e-3, self.pred.v_max - 1e-3
+        vf, vb = float(v[0]), float(v[1])
+        return vf <= lo or vb <= lo or vf >= hi or vb >= hi
 
     def _soft_active(self) -> bool:
         """A soft limit binding anywhere in the plan (its multiplier is nonzero)."""
         if self._soft.size == 0:
             return False
-        return bool(np.max(np.abs(self.qp.y[self._soft])) > 1e-2)
+        y = self.qp.y[self._soft]
+        return float(y @ y) > 1e-4  # some |multiplier| above ~1e-2
 
     def _plan_or_hover(self, t: float) -> tuple[np.ndarray, Source]:
         """The previous plan at time t while it lasts, else the design's hover input."""
