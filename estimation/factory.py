@@ -51,9 +51,26 @@ def calibrate(imu: Imu, design: RigParams, *, seconds: float = CALIBRATION_S,
     raw = np.array(raw)
     bias = convert.estimate_bias(raw, 0.0, design.e_offset, design.g)
     ys = np.array([convert.measurement(r, bias) for r in raw])
-    ys = ys[np.all(np.isfinite(ys), axis=1)]
     imu.reset(np.random.default_rng(seed))
-    return bias, noise.covariance(ys)
+    return bias, _sensor_covariance(ys)
+
+
+def _sensor_covariance(ys: np.ndarray) -> np.ndarray:
+    """R (5, 5) from NaN-padded samples: each sensor's block from all of its own samples
+    (gyro and accelerometer may run at different rates), the cross block from the rows
+    where both arrived (zero when fewer than 50 did)."""
+    gyro, acc = slice(0, 3), slice(3, 5)
+    g_ok = np.all(np.isfinite(ys[:, gyro]), axis=1)
+    a_ok = np.all(np.isfinite(ys[:, acc]), axis=1)
+    R = np.zeros((5, 5))
+    R[gyro, gyro] = noise.covariance(ys[g_ok][:, gyro])
+    R[acc, acc] = noise.covariance(ys[a_ok][:, acc])
+    both = g_ok & a_ok
+    if both.sum() >= 50:
+        full = noise.covariance(ys[both])
+        R[gyro, acc] = full[gyro, acc]
+        R[acc, gyro] = full[acc, gyro]
+    return R
 
 
 def make_estimator(name: str, design: RigParams, *, seed: int = 0,

@@ -102,3 +102,14 @@ def test_model_mismatch_breaks_prediction_not_the_filter():
     # measured: Kalman 1.05x, prediction only 5.0x the encoder-fed IAE
     assert _iae(plant, design, "kalman")[0] <= 1.2 * enc
     assert _iae(plant, design, "predict")[0] >= 2.0 * enc
+
+
+@pytest.mark.slow
+def test_accelerometer_at_its_own_rate():
+    """Gyro at 390 Hz, accelerometer at 100 Hz: each correction uses the rows that came."""
+    from hw.imu import ImuConfig
+
+    plant = params.preset("heli_3_10")
+    enc = _iae(plant, plant, "encoders")[0]
+    multi = _iae(plant, plant, "kalman", imu_config=ImuConfig(acc_rate_hz=100.0))[0]
+    assert multi <= 1.2 * enc  # measured 0.99x
