@@ -579,7 +579,14 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
         return fail(c, "fmi2DoStep", "currentCommunicationPoint must be finite");
     char why[256];
     if (heli_check_params(&c->m, why, sizeof(why))) return fail(c, "fmi2DoStep", why);
-    if (heli_step(&c->m, communicationStepSize)) {
+    int rc = heli_step(&c->m, communicationStepSize);
+    if (rc == 2) {
+        log_msg(c, fmi2Error, "logStatusError",
+                "fmi2DoStep: communicationStepSize %g s needs more than %g RK4 sub-steps of "
+                "h_max = %g s", communicationStepSize, HELI_MAX_SUBSTEPS, c->m.s.h_max);
+        return fmi2Error;
+    }
+    if (rc) {
         c->state = ST_STEP_FAILED;
         return fail(c, "fmi2DoStep", "the state became non-finite; the step was not taken");
     }

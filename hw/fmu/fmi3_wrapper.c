@@ -570,7 +570,14 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
         return heli3_fail(c, "fmi3DoStep", "currentCommunicationPoint must be finite");
     char why[256];
     if (heli_check_params(&c->m, why, sizeof(why))) return heli3_fail(c, "fmi3DoStep", why);
-    if (heli_step(&c->m, communicationStepSize))
+    int rc = heli_step(&c->m, communicationStepSize);
+    if (rc == 2) {
+        heli3_log(c, fmi3Error, "logStatusError",
+                  "fmi3DoStep: communicationStepSize %g s needs more than %g RK4 sub-steps of "
+                  "h_max = %g s", communicationStepSize, HELI_MAX_SUBSTEPS, c->m.s.h_max);
+        return fmi3Error;
+    }
+    if (rc)
         return heli3_fail(c, "fmi3DoStep", "the state became non-finite; the step was not taken");
     c->m.s.time = currentCommunicationPoint + communicationStepSize;
     *lastSuccessfulTime = c->m.s.time;

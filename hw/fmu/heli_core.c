@@ -105,8 +105,9 @@ static int call4(HeliModel *m, int (*f)(const casadi_real **, casadi_real **, ca
 
 int heli_step(HeliModel *m, double h) {
     if (h <= 0.0) return 0;
-    long n = (long)ceil(h / m->s.h_max - 1e-9);
-    if (n < 1) n = 1;
+    double nd = ceil(h / m->s.h_max - 1e-9);
+    if (!(nd <= HELI_MAX_SUBSTEPS)) return 2; /* a host's absurd step must not hang it */
+    long n = nd < 1.0 ? 1 : (long)nd;
     double hs = h / (double)n;
     double x[HELI_NX];
     memcpy(x, m->s.x, sizeof(x));

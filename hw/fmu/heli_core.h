@@ -62,8 +62,10 @@ int heli_check_param(int k, double v, char *why, size_t n);
 int heli_check_params(const HeliModel *m, char *why, size_t n);
 
 /* Advance the state by h >= 0 seconds with inputs held: RK4 in
- * ceil(h / h_max) equal sub-steps. 0 ok, 1 the state became non-finite
- * (then the state is left unchanged). */
+ * ceil(h / h_max) equal sub-steps. 0 ok, 1 the state became non-finite,
+ * 2 more than HELI_MAX_SUBSTEPS sub-steps asked (the state is then left
+ * unchanged). */
+#define HELI_MAX_SUBSTEPS 1e7
 int heli_step(HeliModel *m, double h);
 
 /* Outputs y = [p, p_dot, e - e_offset, e_dot, lambda, lambda_dot]. */

@@ -56,6 +56,9 @@ def test_negative_step_is_rejected(cs_instance, recorder):
                   match="communicationStepSize must be >= 0 s, got -0.002")
     _raises_error(recorder, cs_instance.doStep, 0.0, math.nan,
                   match="communicationStepSize must be >= 0 s")
+    _raises_error(recorder, cs_instance.doStep, 0.0, 1e9,  # would take hours: refused
+                  match="needs more than 1e+07 RK4 sub-steps")
+    cs_instance.doStep(0.0, 0.0)  # a zero step is legal and does nothing
 
 
 def test_calls_in_the_wrong_state(cs_instance, recorder):
