@@ -94,3 +94,23 @@ def test_subprocess_noise(real_data, tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(js.read_text())
     assert 385 < out["rate_hz"] < 395
+
+
+@pytest.mark.realdata
+def test_diverged_filter_exit_1(real_data, monkeypatch, capsys, tmp_path):
+    from estimation import offline
+
+    real = offline.filter_log
+
+    def diverging(*a, **kw):
+        s = real(*a, **kw)
+        s.run.x[5] = np.nan
+        return s
+
+    monkeypatch.setattr(offline, "filter_log", diverging)
+    f = sorted((real_data / TASK3).glob("*.mat"))[0]
+    js = tmp_path / "f.json"
+    rc = main(["filter", str(f), "--layout", "ksteinsland_task3_kalman", "--params",
+               "heli_3_10", "--json", str(js)])
+    assert rc == 1 and "diverged" in capsys.readouterr().err
+    assert not js.exists()
