@@ -44,6 +44,10 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--json", action="store_true", help="print the metrics JSON to stdout")
     ap.add_argument("--p-max", type=float, default=MpcConfig.p_max,
                     help="soft pitch limit of the MPC (and travel-loop saturation), rad")
+    ap.add_argument("--block", type=int, default=MpcConfig.block,
+                    help="MPC move-blocking length, loop steps of 2 ms")
+    ap.add_argument("--n-blocks", type=int, default=MpcConfig.n_blocks,
+                    help="MPC number of blocks (horizon = block x n-blocks x 2 ms)")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return ap
 
@@ -58,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         design = hparams.resolve(args.design)
         other = hparams.resolve(args.params) if args.params else S.perturbed(design)
         scs = S.select(args.scenarios)
-        cfg = MpcConfig(p_max=args.p_max)
+        cfg = MpcConfig(p_max=args.p_max, block=args.block, n_blocks=args.n_blocks)
         from mpc.design import check_config
 
         check_config(cfg)

@@ -15,6 +15,13 @@ from hw.params import RigParams
 
 SETTLE_BAND = 0.05  # settling band, fraction of the step
 SS_WINDOW = 1.0  # s, steady-state window at the end of a step segment
+#: How far the nonlinear plant may exceed the MPC's soft pitch limit, rad: the
+#: limit is imposed on the linear prediction at block ends (every 50-100 ms),
+#: so intersample peaks and model error show on the true pitch.
+SOFT_MARGIN = 0.01
+#: "The two agree" where nothing is active: primary IAE within 5 % (move
+#: blocking and the lifted 50 ms design against the continuous LQR+I).
+AGREE_REL = 0.05
 
 
 @dataclass(frozen=True)

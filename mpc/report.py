@@ -17,6 +17,7 @@ import numpy as np
 
 from hw.params import atomic_write_text
 from mpc.compare import LQR, MPC, ScenarioResult
+from mpc.metrics import AGREE_REL, SOFT_MARGIN
 
 TIMING_KEYS = ("median_us", "p99_us", "max_us", "over_2ms", "mean_iters", "max_iters",
                "fallback_plan", "fallback_lqr", "cause_max_iter", "over_2ms_preempted")
@@ -24,6 +25,25 @@ TIMING_KEYS = ("median_us", "p99_us", "max_us", "over_2ms", "mean_iters", "max_i
 
 def _num(v) -> float | None:
     return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
+
+
+def check(r: ScenarioResult) -> dict:
+    """What the issue asks the comparison to show, for one scenario.
+
+    Scenarios meant to drive a limit: the MPC's primary IAE is below the LQR's
+    and the MPC's pitch stays within SOFT_MARGIN of its soft limit. The others:
+    the two primary IAEs agree within AGREE_REL.
+    """
+    if r.skipped:
+        return {}
+    ratio = r.primary_iae(MPC) / r.primary_iae(LQR)
+    if r.scenario.expect_active:
+        beats = ratio < 1.0
+        within = r.metrics[MPC].p_violation <= SOFT_MARGIN
+        return {"kind": "active", "mpc_beats_lqr": beats, "pitch_within_margin": within,
+                "ok": bool(beats and within), "iae_ratio": ratio}
+    agree = abs(ratio - 1.0) <= AGREE_REL
+    return {"kind": "inactive", "agree": agree, "ok": bool(agree), "iae_ratio": ratio}
 
 
 def to_json(results: list[ScenarioResult], meta: dict) -> dict:
@@ -42,6 +62,7 @@ def to_json(results: list[ScenarioResult], meta: dict) -> dict:
                                         for k, v in d.items()}
             row["mpc_timing"] = {k: _num(v) for k, v in r.mpc_timing.items()}
             row["iae_ratio_mpc_over_lqr"] = _num(r.primary_iae(MPC) / r.primary_iae(LQR))
+            row["check"] = check(r)
         rows.append(row)
     return {"meta": meta, "scenarios": rows}
 
@@ -75,6 +96,19 @@ def to_markdown(results: list[ScenarioResult], meta: dict) -> str:
                 f"{_f(m.ss_error)} | {_f(m.sat_time, '{:.3f}')} | {_f(m.max_abs_p, '{:.3f}')} | "
                 f"{_f(m.p_violation, '{:.3f}')} | {_f(m.e_violation, '{:.3f}')} | "
                 f"{_f(m.effort, '{:.2f}')} |")
+    lines += ["", f"## Checks (soft margin {SOFT_MARGIN} rad, agreement {AGREE_REL:.0%})", "",
+              "| scenario | kind | IAE MPC / LQR | result |", "|---|---|---|---|"]
+    for r in results:
+        c = check(r)
+        if not c:
+            continue
+        if c["kind"] == "active":
+            what = (f"MPC {'beats' if c['mpc_beats_lqr'] else 'does not beat'} LQR, pitch "
+                    f"{'within' if c['pitch_within_margin'] else 'BEYOND'} margin")
+        else:
+            what = "agree" if c["agree"] else "DIFFER"
+        lines.append(f"| {r.scenario.name} | {c['kind']} | {c['iae_ratio']:.3f} | "
+                     f"{'ok' if c['ok'] else 'NOT MET'}: {what} |")
     lines += ["", "## MPC step time (update + solve + read, wall clock)", "",
               "| scenario | " + " | ".join(TIMING_KEYS) + " |",
               "|---|" + "---|" * len(TIMING_KEYS)]

@@ -17,6 +17,7 @@ from mpc import scenarios as S
 from mpc.cli import main
 from mpc.compare import LQR, MPC, run_scenario
 from mpc.metrics import score
+from mpc.report import check
 from mpc.travel import TravelLQR, travel_mpc
 
 
@@ -86,6 +87,8 @@ def test_run_scenario_pitch_step(report):
     assert res.primary_iae(MPC) == pytest.approx(res.primary_iae(LQR), rel=0.05)
     assert res.mpc_timing["steps"] == 3000
     assert res.mpc_timing["fallback_lqr"] == 0
+    c = check(res)
+    assert c["kind"] == "inactive" and c["ok"]
 
 
 def test_cli_writes_everything(tmp_path, report):
