@@ -342,7 +342,9 @@ def main(argv=None) -> int:
           f"(target <= 0.1 %: {'met' if s['over_2ms_pct'] <= 0.1 else 'MISSED'})")
     print(f"    causes: iteration cap {s['over_2ms_max_iter']}, other solver status "
           f"{s['over_2ms_status']}, preempted by the OS (wall - CPU > 1 ms) "
-          f"{s['over_2ms_preempted']}, slow solve {s['over_2ms_slow_solve']}")
+          f"{s['over_2ms_preempted']}, slow solve {s['over_2ms_slow_solve']}; the late "
+          f"steps took at most {s['over_2ms_max_iters']} iterations (cap "
+          f"{cfg.osqp['max_iter']})")
     print(f"  fallbacks over the run: shifted plan {s['fallback_plan']}, LQR "
           f"{s['fallback_lqr']}, hover {s['fallback_hover']}; iteration cap reached "
           f"{s['cause_max_iter']}, other status {s['cause_status']}")

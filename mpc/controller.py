@@ -98,6 +98,9 @@ class MpcStats:
         preempted = solved & (self.solve_s - self.cpu_s > 0.5 * DEADLINE)
         out["over_2ms_preempted"] = int(np.sum(preempted))
         out["over_2ms_slow_solve"] = int(np.sum(solved & ~preempted))
+        # iterations of the late steps: far below the cap means the solver was
+        # not the cause (the machine was: preemption, or steal time on a VM)
+        out["over_2ms_max_iters"] = int(np.max(self.iters[over])) if np.any(over) else 0
         out["cpu_median_us"] = float(np.median(self.cpu_s) * 1e6) if s.size else float("nan")
         out["cpu_p99_us"] = float(np.percentile(self.cpu_s, 99) * 1e6) if s.size else float("nan")
         out["cpu_max_us"] = float(np.max(self.cpu_s) * 1e6) if s.size else float("nan")
