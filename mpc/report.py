@@ -19,8 +19,9 @@ from hw.params import atomic_write_text
 from mpc.compare import LQR, MPC, ScenarioResult
 from mpc.metrics import AGREE_REL, SOFT_MARGIN
 
-TIMING_KEYS = ("median_us", "p99_us", "max_us", "over_2ms", "mean_iters", "max_iters",
-               "fallback_plan", "fallback_lqr", "cause_max_iter", "over_2ms_preempted")
+TIMING_KEYS = ("median_us", "p99_us", "max_us", "cpu_p99_us", "over_2ms", "over_2ms_preempted",
+               "over_2ms_max_iters", "mean_iters", "max_iters", "cause_max_iter",
+               "fallback_plan", "fallback_lqr")
 
 
 def _num(v) -> float | None:
