@@ -178,6 +178,17 @@ class MpcController:
         dz = np.concatenate([x - z_ref[:pr.nx], self.gamma])
         return dz, z_ref, u_ref, r_t, x
 
+    def _fill(self, dz, z_ref, u_ref, x_hat) -> np.ndarray:
+        """The QP's parameter vector (see :mod:`mpc.qp`), in a reused buffer."""
+        pr, lay, pi = self.pred, self.qp.layout, self._pi
+        pi[:self._nc] = dz
+        pi[lay.pi_e0] = float(x_hat[Meas.E]) + pr.e_offset  # true elevation
+        pi[lay.pi_edot] = z_ref[pr.e_dot_index]
+        pi[lay.pi_pref] = z_ref[pr.p_index]
+        pi[lay.pi_uref:lay.pi_uref + 2] = u_ref
+        pi[lay.pi_uprev:lay.pi_uprev + 2] = self._u_prev
+        return pi
+
     def _step(self, t, x_hat, r):
         pr, lay = self.pred, self.qp.layout
         x_hat, r = np.asarray(x_hat, float), np.asarray(r, float)
@@ -187,13 +198,7 @@ class MpcController:
             # never feed garbage to the solver (it would poison the warm start)
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
         dz, z_ref, u_ref, r_t, x = self._deviation(x_hat, r)
-        pi = self._pi
-        pi[:self._nc] = dz
-        pi[lay.pi_e0] = float(x_hat[Meas.E]) + pr.e_offset
-        pi[lay.pi_edot] = z_ref[pr.e_dot_index]
-        pi[lay.pi_pref] = z_ref[pr.p_index]
-        pi[lay.pi_uref:lay.pi_uref + 2] = u_ref
-        pi[lay.pi_uprev:lay.pi_uprev + 2] = self._u_prev
+        pi = self._fill(dz, z_ref, u_ref, x_hat)
         if self._cold:
             self.qp.warm_start_unconstrained(dz)
             self._cold = False
@@ -270,14 +275,6 @@ class MpcController:
         """(QP first move, lifted-LQR move), both [Vs_tilde, Vd], for the current
         integrator state, without applying anything (for tests and benchmarks)."""
         dz, z_ref, u_ref, _, _ = self._deviation(x_hat, r)
-        lay = self.qp.layout
-        pi = np.zeros(lay.n_pi)
-        pi[:self._nc] = dz
-        pi[lay.pi_e0] = float(x_hat[Meas.E]) + self.pred.e_offset
-        pi[lay.pi_edot] = z_ref[self.pred.e_dot_index]
-        pi[lay.pi_pref] = z_ref[self.pred.p_index]
-        pi[lay.pi_uref:lay.pi_uref + 2] = u_ref
-        pi[lay.pi_uprev:lay.pi_uprev + 2] = self._u_prev
-        self.qp.solve(pi)
+        self.qp.solve(self._fill(dz, z_ref, u_ref, x_hat))
         return self.qp.x[:2] + u_ref, u_ref - self.pred.K @ dz
 
