@@ -20,7 +20,7 @@ from enum import IntEnum
 import numpy as np
 
 from hw.errors import ConfigError
-from hw.imu import specific_force
+from hw.imu import body_acceleration
 
 
 class Y(IntEnum):
@@ -106,9 +106,9 @@ def kinematic_force(x: np.ndarray, xdot: np.ndarray, l_h: float, g: float) -> np
     What the accelerometer reads beyond gravity (centripetal l_h lambda_dot^2
     and l_h e_dot^2, tangential l_h e_ddot and l_h lambda_ddot): subtracting
     it before eq. (25, 26) keeps a spinning rig's travel from tilting the
-    accelerometer's angles.
+    accelerometer's angles. (g is unused: kept so the signature names the model.)
     """
-    return specific_force(x, xdot, l_h, g) - rest_force(x[0], x[2], g)
+    return body_acceleration(x, xdot, l_h)
 
 
 def measurement(raw: np.ndarray, bias: ImuBias, p: float | None = None,
@@ -120,21 +120,29 @@ def measurement(raw: np.ndarray, bias: ImuBias, p: float | None = None,
     predicted angles, which are less noisy. kin: the head's own acceleration
     (:func:`kinematic_force`) to remove before the accelerometer angles, or
     None. NaN columns (a sensor without a new sample) give NaN entries.
+    Scalar arithmetic throughout: this runs at the IMU's rate in the loop.
     """
-    g = raw[:3] - bias.gyro
-    a = raw[3:] - bias.acc
+    gx, gy, gz, ax, ay, az = raw.tolist()
+    bg, ba = bias.gyro.tolist(), bias.acc.tolist()
+    ax, ay, az = ax - ba[0], ay - ba[1], az - ba[2]
     if kin is not None:
-        a = a - kin
-    y = np.full(5, np.nan)
-    if np.all(np.isfinite(a)):
-        y[Y.P], y[Y.E] = acc_angles(a)
-    if np.all(np.isfinite(g)):
-        pp = y[Y.P] if p is None else p
-        ee = y[Y.E] if e is None else e
-        if not (math.isfinite(pp) and math.isfinite(ee)):
-            pp, ee = 0.0, 0.0  # gyro alone, no angle yet: small-angle transform
-        y[:3] = euler_rates(g, pp, ee)
-    return y
+        k0, k1, k2 = kin.tolist()
+        ax, ay, az = ax - k0, ay - k1, az - k2
+    nan = math.nan
+    yp = ye = nan
+    if not (math.isnan(ax) or math.isnan(ay) or math.isnan(az)):
+        yp, ye = math.atan2(-ay, -az), math.atan2(ax, math.hypot(ay, az))  # eq. (25), (26)
+    if math.isnan(gx) or math.isnan(gy) or math.isnan(gz):
+        return np.array([nan, nan, nan, yp, ye])
+    pp = yp if p is None else p
+    ee = ye if e is None else e
+    if math.isnan(pp) or math.isnan(ee):
+        pp, ee = 0.0, 0.0  # gyro alone, no angle yet: small-angle transform
+    gx, gy, gz = gx - bg[0], gy - bg[1], gz - bg[2]
+    sp, cp, te, ce = math.sin(pp), math.cos(pp), math.tan(ee), math.cos(ee)
+    # eq. (22)
+    return np.array([gx + sp * te * gy + cp * te * gz, cp * gy - sp * gz,
+                     (sp * gy + cp * gz) / ce, yp, ye])
 
 
 @dataclass(frozen=True)

@@ -139,8 +139,16 @@ class KalmanFilter:
         self._xt = np.empty(NX)
         self._eye = np.eye(NX)
         self._blocks: dict[bytes, tuple] = {}
-        full = np.ones(NY, bool)
-        self._full = self._block(full)
+        self._C, self._Ct, self._R = model.C, model.C.T.copy(), model.R
+        self._ones = np.ones(NY)
+        self._all_rows = np.arange(NY)
+        self._dx = np.empty(NX)
+        self._CP = np.empty((NY, NX))
+        self._S = np.empty((NY, NY))
+        self._cx = np.empty(NY)
+        self._nu = np.empty(NY)
+        self._ikc = np.empty((NX, NX))
+        self._KR = np.empty((NX, NY))
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None, P0: np.ndarray | None = None) -> None:
@@ -164,28 +172,56 @@ class KalmanFilter:
     def predict(self, u: np.ndarray) -> None:
         """eq. (29), (30); without a correction after it, eq. (32), (34) hold."""
         np.dot(self._A, self.x, out=self._xt)
-        self._xt += self._B @ u
-        self.x[:] = self._xt
+        np.dot(self._B, u, out=self._dx)
+        np.add(self._xt, self._dx, out=self.x)
         np.dot(self._A, self.P, out=self._tmp)
         np.dot(self._tmp, self._At, out=self.P)
         self.P += self._Q
 
     def correct(self, y: np.ndarray) -> None:
-        """eq. (31), (33), (36) on the entries of y that are not NaN."""
-        present = np.isfinite(y)
-        if present.all():
-            rows, c, ct, r = self._full
-        elif present.any():
-            rows, c, ct, r = self._block(present)
-        else:
+        """eq. (31), (33), (36) on the entries of y that are not NaN.
+
+        ``nu`` and ``S`` are work buffers: read them before the next step.
+        """
+        total = np.dot(self._ones, y)
+        if total != total:  # NaN: some entry did not arrive
+            present = np.isfinite(y)
+            if not present.any():
+                self.corrected = False
+                return
+            self._correct_rows(y, *self._block(present))
+            return
+        # all rows arrived: preallocated buffers, no allocation but LAPACK's result
+        P, c = self.P, self._C
+        np.dot(c, P, out=self._CP)
+        np.dot(self._CP, self._Ct, out=self._S)
+        self._S += self._R
+        # eq. (36) through one Cholesky solve (LAPACK dposv): K^T = S^-1 C P
+        _, kt, info = _dposv(self._S, self._CP)
+        if info != 0:  # S not positive definite: skip the correction, never raise
             self.corrected = False
             return
+        K = kt.T
+        np.dot(c, self.x, out=self._cx)
+        np.subtract(y, self._cx, out=self._nu)
+        np.dot(K, self._nu, out=self._dx)
+        self.x += self._dx  # eq. (31)
+        # eq. (33), Joseph form: (I - K C) P (I - K C)^T + K R K^T
+        np.dot(K, c, out=self._tmp)
+        np.subtract(self._eye, self._tmp, out=self._ikc)
+        np.dot(self._ikc, P, out=self._tmp)
+        np.dot(self._tmp, self._ikc.T, out=P)
+        np.dot(K, self._R, out=self._KR)
+        np.dot(self._KR, kt, out=self._tmp)
+        P += self._tmp
+        self.nu, self.S, self.rows, self.corrected = self._nu, self._S, self._all_rows, True
+
+    def _correct_rows(self, y, rows, c, ct, r) -> None:
         cp = c @ self.P
         S = cp @ ct
         S += r
-        # eq. (36) through one Cholesky solve (LAPACK dposv): K^T = S^-1 C P
         _, kt, info = _dposv(S, cp)
-        if info != 0:  # S not positive definite: skip the correction, never raise
+        if info != 0:
             self.corrected = False
             return
         K = kt.T

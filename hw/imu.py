@@ -78,29 +78,44 @@ def body_rates(p: float, e: float, euler_rates: np.ndarray) -> np.ndarray:
     return np.array([pd - ld * se, ed * cp + ld * ce * sp, -ed * sp + ld * ce * cp])
 
 
+def _head_acceleration(x, xdot, l_h: float) -> tuple[float, float, float, float, float]:
+    """Head acceleration in the frame turned by lambda (x along the arm, z down), and sin/cos e."""
+    e, ed, ld = float(x[2]), float(x[3]), float(x[5])
+    edd, ldd = float(xdot[3]), float(xdot[5])
+    se, ce = math.sin(e), math.cos(e)
+    return (l_h * (-ce * ed * ed - se * edd - ld * ld * ce),
+            l_h * (ldd * ce - 2.0 * ld * ed * se),
+            l_h * (se * ed * ed - ce * edd), se, ce)
+
+
+def _to_body(v0: float, v1: float, v2: float, p: float, se: float, ce: float):
+    """Rotate a vector of the lambda-turned frame into the body frame: Rx(p)^T Ry(e)^T v."""
+    fx = ce * v0 - se * v2
+    fz = se * v0 + ce * v2
+    sp, cp = math.sin(p), math.cos(p)
+    return fx, cp * v1 + sp * fz, -sp * v1 + cp * fz
+
+
+def body_acceleration(x: np.ndarray, xdot: np.ndarray, l_h: float) -> np.ndarray:
+    """The head's own acceleration in the body frame (3,) m/s^2, gravity excluded.
+
+    The head is a point on the pitch axis at l_h from the elevation axis,
+    which crosses the travel axis: tangential (l_h e_ddot, l_h lambda_ddot
+    cos e), centripetal (l_h e_dot^2, l_h lambda_dot^2 cos e) and Coriolis
+    (2 l_h lambda_dot e_dot sin e) terms. x, xdot: the model's state and its
+    derivative (at least 6 entries).
+    """
+    a0, a1, a2, se, ce = _head_acceleration(x, xdot, l_h)
+    return np.array(_to_body(a0, a1, a2, float(x[0]), se, ce))
+
+
 def specific_force(x: np.ndarray, xdot: np.ndarray, l_h: float, g: float) -> np.ndarray:
     """Accelerometer reading (3,) m/s^2 without bias or noise, in the body frame.
 
-    Gravity (eq. 24, exact) plus the acceleration of the head, a point on the
-    pitch axis at l_h from the elevation axis, which crosses the travel axis:
-    tangential (l_h e_ddot, l_h lambda_ddot cos e), centripetal (l_h e_dot^2,
-    l_h lambda_dot^2 cos e) and Coriolis (2 l_h lambda_dot e_dot sin e).
-    x, xdot: the model's state and its derivative (at least 6 entries).
+    Gravity (eq. 24, exact) plus :func:`body_acceleration`.
     """
-    p, e = x[0], x[2]
-    ed, ld = x[3], x[5]
-    edd, ldd = xdot[3], xdot[5]
-    se, ce = math.sin(e), math.cos(e)
-    # acceleration in the frame turned by lambda (x horizontal along the arm, z down)
-    a1 = l_h * np.array([-ce * ed * ed - se * edd - ld * ld * ce,
-                         ldd * ce - 2.0 * ld * ed * se,
-                         se * ed * ed - ce * edd])
-    f1 = a1 - np.array([0.0, 0.0, g])
-    # rotate into the body frame: Rx(p)^T Ry(e)^T f1
-    fx = ce * f1[0] - se * f1[2]
-    fz = se * f1[0] + ce * f1[2]
-    sp, cp = math.sin(p), math.cos(p)
-    return np.array([fx, cp * f1[1] + sp * fz, -sp * f1[1] + cp * fz])
+    a0, a1, a2, se, ce = _head_acceleration(x, xdot, l_h)
+    return np.array(_to_body(a0, a1, a2 - g, float(x[0]), se, ce))
 
 
 class Imu:
