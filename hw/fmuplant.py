@@ -196,74 +196,61 @@ def simulate_inputs(fmu: str | os.PathLike, x0: np.ndarray, u: np.ndarray,
     return xs
 
 
+class _FmuStepper:
+    """An FmuPlant seen as a :func:`hw.sim.run_loop` stepper.
+
+    The sensors read the FMU's outputs, not its state: y[E] is the encoder
+    elevation (e_true - e_offset), so e_offset is added back to hand the
+    loop's sensor model the true angle.
+    """
+
+    def __init__(self, plant: FmuPlant, fmu):
+        self.plant, self.fmu, self.nx = plant, fmu, plant.nx
+        self._x = np.zeros(plant.nx)
+        self._y = np.zeros(6)
+
+    def start(self, x0: np.ndarray) -> None:
+        self.plant.start(x0)
+        self._read()
+
+    def _read(self) -> None:
+        y, x = self.plant.outputs_and_state()
+        self._y[:] = y
+        self._y[layout.Out.E] += self.plant.params.e_offset
+        self._x[:] = x  # the true state, for the log only
+
+    def state(self) -> np.ndarray:
+        return self._x
+
+    def sensed(self) -> np.ndarray:
+        return self._y
+
+    def xdot(self, u, d):
+        return None  # Co-Simulation gives no derivatives
+
+    def step(self, u: np.ndarray, d: np.ndarray) -> None:
+        try:
+            self.plant.step(u, d, _sim.PLANT_DT)
+        except Exception as exc:  # fmpy raises plain Exceptions on fmi2Error
+            raise SolverError(f"{self.fmu}: doStep failed at t = {self.plant.time:.3f} s "
+                              f"({exc})") from None
+        self._read()
+
+
 def run(fmu: str | os.PathLike, controller: _sim.Controller, cfg: _sim.RunConfig,
         params: RigParams | None = None, estimator: _sim.Estimator | None = None) -> Log:
     """Closed loop of ``controller`` (and ``estimator``) on the FMU as the plant.
 
-    Same protocol, sensor model, rates, initial state and Log layout as
-    :func:`hw.sim.run` (Python loop): at each 2 ms step the FMU's outputs
-    give the encoder measurement, the estimator and controller run at their
-    own rates, the command is held over ``doStep``.
+    The loop of :func:`hw.sim.run_loop`: same protocol, sensor model, rates,
+    initial state and Log layout as :func:`hw.sim.run`, with the command held
+    over each ``doStep``.
     """
-    if not cfg.duration > 0:
-        raise ConfigError(f"duration must be > 0 s, got {cfg.duration}")
-    dt = _sim.PLANT_DT
-    cdiv = _sim._check_rate("controller", controller.dt)
-    est = estimator or _sim.EncoderFeedback()
-    ediv = _sim._check_rate("estimator", est.dt)
-    n = int(round(cfg.duration / dt))
-    n = max(cdiv, n - n % cdiv)
-    t = np.arange(n) * dt
-    refs = cfg.references.sample(t)
-    dist = cfg.disturbance.sample(t) if cfg.disturbance else np.zeros((n, model.ND))
     with FmuPlant(fmu, params) as plant:
-        p = plant.params
-        x0 = model.rest_state(p, e_encoder=cfg.e0, p=cfg.p0, lam=cfg.lambda0)
-        if x0.size != plant.nx:
+        if model.nx_of(model.has_lag(plant.params)) != plant.nx:
             raise ConfigError(f"{fmu}: FMU has {plant.nx} states but the parameters ask for "
-                              f"{x0.size} (the motor-lag structure is fixed at export)")
-        plant.start(x0)
-        controller.reset()
-        est.reset()
-        # the sensor model of hw.sim: encoder angles and the rig's filtered rates
-        meas_fn = _sim._native_meas()
-        mx, mzf, mth, ma, mwc = meas_fn.inputs
-        mout, mzn = meas_fn.outputs
-        c, wc = _sim.rate_filter_coeffs()
-        mth[:], ma[0], mwc[0] = model.theta_of(p), c, wc
-        mzf[:] = _sim.filter_init(_sim._encoder_angles(x0, p))
-        xs = np.empty((n, plant.nx))
-        meas = np.empty((n, 6))
-        us = np.empty((n, 2))
-        xhat_log = np.full((n, 6), np.nan)
-        u = model.hover_input(p)
-        x_hat = np.zeros(6)
-        for k in range(n):
-            tk = k * dt
-            y, x = plant.outputs_and_state()
-            xs[k] = x  # the true state, for the log only
-            # the controller side sees the FMU's outputs: encoder angles through the
-            # rig's rate filter (y[E] = e_true - e_offset, so add e_offset back)
-            mx[:] = y
-            mx[model.State.E] = y[layout.Out.E] + p.e_offset
-            meas_fn.call()
-            meas[k] = mout
-            mzf[:] = mzn
-            if k % ediv == 0:
-                x_hat = np.asarray(est.step(tk, u.copy(), mout.copy(), None), dtype=float)
-            xhat_log[k] = x_hat
-            if k % cdiv == 0:
-                u = np.asarray(controller.step(tk, x_hat, refs[k]), dtype=float)
-                if u.shape != (2,) or not np.all(np.isfinite(u)):
-                    u = model.hover_input(p)  # as hw.sim: never garbage to the motors
-            us[k] = u
-            try:
-                plant.step(u, dist[k], dt)
-            except Exception as exc:
-                raise SolverError(f"{fmu}: doStep failed at t = {tk:.3f} s ({exc})") from None
-    extra = {}
-    if estimator is not None:
-        extra = {f"{nm}_hat": xhat_log[:, i] for i, nm in enumerate(_sim.MEAS_NAMES)}
-    log = _sim._to_log(t, xs, meas, us, refs, extra, p, controller, cfg, False)
-    log.meta["source"] = f"fmu:{Path(fmu).name}:{cfg.name}"
+                              f"{model.nx_of(model.has_lag(plant.params))} (the motor-lag "
+                              "structure is fixed at export)")
+        log = _sim.run_loop(_FmuStepper(plant, fmu), plant.params, controller, cfg, estimator)
+    log.meta["source"] = f"fmu:{fmu}:{cfg.name}"
+    log.meta["plant"] = "fmu"
     return log

@@ -152,7 +152,7 @@ def _meas_expr(x, zf, theta, c, wc):
     return meas, ca.vertcat(z, ang)
 
 
-def _encoder_angles(x0: np.ndarray, plant: RigParams) -> np.ndarray:
+def encoder_angles(x0: np.ndarray, plant: RigParams) -> np.ndarray:
     return np.array([x0[model.State.P], x0[model.State.E] - plant.e_offset,
                      x0[model.State.LAMBDA]])
 
@@ -306,11 +306,24 @@ class RunConfig:
     name: str = "run"
 
 
-def _check_rate(name: str, dt: float) -> int:
+def check_rate(name: str, dt: float) -> int:
+    """Plant steps per period of a component running every ``dt`` s (ConfigError if not whole)."""
     div = dt / PLANT_DT
     if not (dt > 0 and abs(div - round(div)) < 1e-9):
         raise ConfigError(f"{name}.dt must be a positive multiple of {PLANT_DT} s, got {dt}")
     return int(round(div))
+
+
+def _grid(cfg: RunConfig, cdiv: int):
+    """Time (N,), references (N, 4) and disturbance torques (N, 3) of a run."""
+    if not cfg.duration > 0:
+        raise ConfigError(f"duration must be > 0 s, got {cfg.duration}")
+    n = int(round(cfg.duration / PLANT_DT))
+    n = max(cdiv, n - n % cdiv)  # whole controller periods
+    t = np.arange(n) * PLANT_DT
+    refs = cfg.references.sample(t)
+    dist = cfg.disturbance.sample(t) if cfg.disturbance else np.zeros((n, model.ND))
+    return t, refs, dist
 
 
 def run(plant: RigParams, controller: Controller, cfg: RunConfig,
@@ -326,14 +339,8 @@ def run(plant: RigParams, controller: Controller, cfg: RunConfig,
     ``fast``: use the compiled loop (default: whenever the controller offers
     a :class:`LinearLaw` and no estimator or IMU is attached).
     """
-    if not cfg.duration > 0:
-        raise ConfigError(f"duration must be > 0 s, got {cfg.duration}")
-    cdiv = _check_rate("controller", controller.dt)
-    n = int(round(cfg.duration / PLANT_DT))
-    n = max(cdiv, n - n % cdiv)
-    t = np.arange(n) * PLANT_DT
-    refs = cfg.references.sample(t)
-    dist = cfg.disturbance.sample(t) if cfg.disturbance else np.zeros((n, model.ND))
+    cdiv = check_rate("controller", controller.dt)
+    t, refs, dist = _grid(cfg, cdiv)
     lag = model.has_lag(plant)
     x0 = model.rest_state(plant, e_encoder=cfg.e0, p=cfg.p0, lam=cfg.lambda0)
     law = controller.linear_law() if hasattr(controller, "linear_law") else None
@@ -341,14 +348,11 @@ def run(plant: RigParams, controller: Controller, cfg: RunConfig,
         fast = law is not None and estimator is None and imu is None
     if fast and law is None:
         raise ConfigError("fast=True needs a controller with linear_law()")
+    if not fast:
+        return run_loop(NativePlant(plant), plant, controller, cfg, estimator, imu)
     controller.reset()
-    if fast:
-        xs, meas, u = _run_compiled(plant, law, cdiv, x0, refs, dist, lag)
-        extra: dict[str, np.ndarray] = {}
-    else:
-        xs, meas, u, extra = _run_python(plant, controller, cdiv, x0, refs, dist, lag,
-                                         estimator, imu, cfg.seed)
-    return _to_log(t, xs, meas, u, refs, extra, plant, controller, cfg, fast)
+    xs, meas, u = _run_compiled(plant, law, cdiv, x0, refs, dist, lag)
+    return to_log(t, xs, meas, u, refs, {}, plant, controller, cfg, True)
 
 
 def _run_compiled(plant, law: LinearLaw, div, x0, refs, dist, lag):
@@ -360,7 +364,7 @@ def _run_compiled(plant, law: LinearLaw, div, x0, refs, dist, lag):
     meas = np.empty((n, 6))
     us = np.empty((periods, 2))
     a, wc = rate_filter_coeffs()
-    state = (x0.copy(), filter_init(_encoder_angles(x0, plant)), np.zeros(nz))
+    state = (x0.copy(), filter_init(encoder_angles(x0, plant)), np.zeros(nz))
     j = 0
     for m in (LOOP_CHUNK, 1):
         if periods - j < m:
@@ -390,53 +394,97 @@ def _run_compiled(plant, law: LinearLaw, div, x0, refs, dist, lag):
     return xs, meas, np.repeat(us, div, axis=0)
 
 
-def _run_python(plant, controller, cdiv, x0, refs, dist, lag, estimator, imu, seed):
+class NativePlant:
+    """The compiled RK4 plant as the Python loop's stepper.
+
+    A stepper offers ``nx``, ``start(x0)``, ``state() -> (nx,)``, ``sensed()
+    -> (6,)`` (the true [p, p_dot, e, e_dot, lambda, lambda_dot] the encoders
+    see), ``xdot(u, d) -> (nx,)`` (None when unknown) and ``step(u, d)``
+    (one 2 ms step, command held). :mod:`hw.fmuplant` offers the same for an FMU.
+    """
+
+    def __init__(self, params: RigParams):
+        lag = model.has_lag(params)
+        self.nx = model.nx_of(lag)
+        self._fn = _native_plant(lag)
+        self._x, self._u, th, self._d, h = self._fn.inputs
+        th[:] = model.theta_of(params)
+        h[0] = PLANT_DT
+        self._next = self._fn.outputs[0]
+        self._xdot = _native_xdot(lag)
+        self._xdot.inputs[2][:] = th
+
+    def start(self, x0: np.ndarray) -> None:
+        self._x[:] = x0
+
+    def state(self) -> np.ndarray:
+        return self._x
+
+    def sensed(self) -> np.ndarray:
+        return self._x[:6]
+
+    def xdot(self, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        xi, ui, _, di = self._xdot.inputs
+        xi[:], ui[:], di[:] = self._x, u, d
+        self._xdot.call()
+        return self._xdot.outputs[0].copy()
+
+    def step(self, u: np.ndarray, d: np.ndarray) -> None:
+        self._u[:] = u
+        self._d[:] = d
+        self._fn.call()
+        self._x[:] = self._next
+
+
+def run_loop(stepper, plant: RigParams, controller: Controller, cfg: RunConfig,
+             estimator: Estimator | None = None, imu: ImuSensor | None = None) -> Log:
+    """The Python closed loop on any stepper (see :class:`NativePlant`).
+
+    ``plant`` gives the parameters of the sensors (e_offset) and the
+    initial state; the loop, sensors, rates and Log layout are those of
+    :func:`run`.
+    """
+    cdiv = check_rate("controller", controller.dt)
     est = estimator or EncoderFeedback()
-    ediv = _check_rate("estimator", est.dt)
+    ediv = check_rate("estimator", est.dt)
+    t, refs, dist = _grid(cfg, cdiv)
+    n = t.size
+    x0 = model.rest_state(plant, e_encoder=cfg.e0, p=cfg.p0, lam=cfg.lambda0)
+    if x0.size != stepper.nx:
+        raise ConfigError(f"the plant has {stepper.nx} states but the parameters ask for "
+                          f"{x0.size} (the motor-lag structure is fixed)")
+    stepper.start(x0)
+    controller.reset()
     est.reset()
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(cfg.seed)
     if imu is not None:
         imu.reset(rng)
-    plant_fn = _native_plant(lag)
-    xb, ub, thb, db, hb = plant_fn.inputs
-    xnext = plant_fn.outputs[0]
-    theta = model.theta_of(plant)
-    thb[:] = theta
-    hb[0] = PLANT_DT
     meas_fn = _native_meas()
     mx, mzf, mth, ma, mwc = meas_fn.inputs
     mout, mzn = meas_fn.outputs
-    a, wc = rate_filter_coeffs()
-    mth[:], ma[0], mwc[0] = theta, a, wc
-    xdot_fn = _native_xdot(lag) if imu is not None else None
-    if xdot_fn is not None:
-        xdot_fn.inputs[2][:] = theta
-    n = refs.shape[0]
-    nx = x0.size
-    xs = np.empty((n, nx))
+    c, wc = rate_filter_coeffs()
+    mth[:], ma[0], mwc[0] = model.theta_of(plant), c, wc
+    mzf[:] = filter_init(encoder_angles(x0, plant))
+    xs = np.empty((n, stepper.nx))
     meas = np.empty((n, 6))
     us = np.empty((n, 2))
     xhat_log = np.full((n, 6), np.nan)
     imu_log = np.full((n, len(imu.names)), np.nan) if imu is not None else None
-    xb[:] = x0
-    mzf[:] = filter_init(_encoder_angles(x0, plant))
     u = model.hover_input(plant)
-    ub[:] = u
     x_hat = np.zeros(6)
     for k in range(n):
         tk = k * PLANT_DT
-        xs[k] = xb
-        mx[:] = xb[:6]
+        xs[k] = stepper.state()
+        mx[:] = stepper.sensed()
         meas_fn.call()
         meas[k] = mout
         mzf[:] = mzn
         y_imu = None
         if imu is not None:
-            xdot_fn.inputs[0][:] = xb
-            xdot_fn.inputs[1][:] = ub
-            xdot_fn.inputs[3][:] = dist[k]
-            xdot_fn.call()
-            y_imu = imu.sample(tk, xb.copy(), xdot_fn.outputs[0].copy(), rng)
+            xdot = stepper.xdot(u, dist[k])
+            if xdot is None:
+                raise ConfigError("this plant cannot drive an IMU (no state derivative)")
+            y_imu = imu.sample(tk, stepper.state().copy(), xdot, rng)
             if y_imu is not None:
                 imu_log[k] = y_imu
         if k % ediv == 0:
@@ -447,21 +495,18 @@ def _run_python(plant, controller, cdiv, x0, refs, dist, lag, estimator, imu, se
             if u.shape != (2,) or not np.all(np.isfinite(u)):
                 # the real-time loop never passes garbage to the motors
                 u = model.hover_input(plant)
-            ub[:] = u
         us[k] = u
-        db[:] = dist[k]
-        plant_fn.call()
-        xb[:] = xnext
+        stepper.step(u, dist[k])
     extra = {}
     if estimator is not None:
         extra.update({f"{nm}_hat": xhat_log[:, i] for i, nm in enumerate(MEAS_NAMES)})
     if imu is not None:
         extra.update({nm: imu_log[:, i] for i, nm in enumerate(imu.names)})
         extra["_imu_units"] = imu.units
-    return xs, meas, us, extra
+    return to_log(t, xs, meas, us, refs, extra, plant, controller, cfg, False)
 
 
-def _to_log(t, xs, meas, u, refs, extra, plant, controller, cfg, fast) -> Log:
+def to_log(t, xs, meas, u, refs, extra, plant, controller, cfg, fast) -> Log:
     sig: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     for i, nm in enumerate(MEAS_NAMES):
