@@ -54,3 +54,16 @@ def test_subprocess(tmp_path):
                            str(out)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert (out / "summary.json").exists()
+
+
+def test_estimator_in_the_loop(tmp_path, capsys):
+    rc = simcli.main(["--controller", "lqri", "--estimator", "kalman", "--duration", "4",
+                      "--out", str(tmp_path / "kf"), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    log = hlog.load(tmp_path / "kf" / "log.npz")
+    assert "p_hat" in log and "imu_gx" in log
+    # the filter tracks the encoder pitch within 1 deg once it has converged
+    late = log.t > 1.0
+    assert np.max(np.abs(log["p_hat"][late] - log["p"][late])) < np.radians(1.0)
+    assert summary["estimator"] == "kalman"
