@@ -6,9 +6,10 @@ Usage::
 
 One QP, three implementations, the same sequence of problems:
 
-* ``condensed`` (ours): move blocking, states eliminated, dense (60, 60)
-  Hessian, scaled slacks, fixed rho = 0.1, eps 1e-3, warm start, no
-  polishing, the compiled OSQP object called directly;
+* ``condensed`` (ours): the 2 ms LQR inside the prediction, move blocking
+  of its correction, states eliminated, dense (60, 60) Hessian, scaled
+  slacks, fixed rho = 0.05, eps 1e-3, warm start, no polishing, the
+  compiled OSQP object called directly;
 * ``plain OSQP``: the textbook sparse form (states as variables, dynamics as
   equality rows, unscaled slacks) with OSQP's default settings and warm start;
 * ``CVXPY``: the sparse form written with ``cp.Parameter`` (compiled once,
@@ -97,11 +98,15 @@ class PlainSparse:
                 ent += [(self.iz(k).start + j, pr.Ae[i, j]) for j in range(ne) if pr.Ae[i, j]]
                 ent += [(self.iu(k).start + j, pr.Be[i, j]) for j in range(2) if pr.Be[i, j]]
                 row(ent, 0.0, 0.0)
+        # per-motor clamp on u_k = v_k - Kx z_k (Kx = 0 without pre-stabilization)
         self.r_motor = []
-        for k in range(N):
+        for k in cfg.motor_points():
             for sign in (-1.0, 1.0):
-                self.r_motor.append(row([(self.iu(k).start, 0.5),
-                                         (self.iu(k).start + 1, 0.5 * sign)], 0.0, 0.0))
+                c = np.array([0.5, 0.5 * sign])
+                cz = -c @ pr.Kx
+                ent = [(self.iu(k).start, c[0]), (self.iu(k).start + 1, c[1])]
+                ent += [(self.iz(k).start + j, cz[j]) for j in range(nc) if cz[j]]
+                self.r_motor.append(row(ent, 0.0, 0.0))
         ip = pr.p_index
         self.r_p = []
         for k in cfg.pitch_points():
@@ -131,9 +136,11 @@ class PlainSparse:
         dz = pi[:self.nc]
         for i, r in enumerate(self.r_init[:self.nc]):
             lo[r] = hi[r] = dz[i]
-        # motor rows: the condensed form's rows are the same functions of pi
-        ml = self.qp.l0[lay.motor_rows] + self.qp.Gl[lay.motor_rows] @ pi
-        mu = self.qp.u0[lay.motor_rows] + self.qp.Gu[lay.motor_rows] @ pi
+        # motor rows: the condensed form's bounds without its state term (here
+        # the state is a variable of the row)
+        nc = self.nc
+        ml = self.qp.l0[lay.motor_rows] + self.qp.Gl[lay.motor_rows, nc:] @ pi[nc:]
+        mu = self.qp.u0[lay.motor_rows] + self.qp.Gu[lay.motor_rows, nc:] @ pi[nc:]
         lo[self.r_motor], hi[self.r_motor] = ml, mu
         pref = pi[lay.pi_pref]
         for r_lo, r_hi in self.r_p:
@@ -150,7 +157,7 @@ class PlainSparse:
         lo, hi = self.bounds(pi)
         self.solver.update(l=lo, u=hi)
         res = self.solver.solve(raise_error=False)
-        return res.x[self.iu(0)], res.info.status_val
+        return res.x[self.iu(0)] - self.pr.Kx @ pi[:self.nc], res.info.status_val
 
 
 # --- CVXPY with parameters ---------------------------------------------------------
@@ -169,8 +176,9 @@ class CvxpyMpc:
         U = cp.Variable((N, 2))
         s = cp.Variable(2, nonneg=True)
         self.dz0 = cp.Parameter(nc)
-        self.mlo = cp.Parameter(2 * N)
-        self.mhi = cp.Parameter(2 * N)
+        mp = list(cfg.motor_points())
+        self.mlo = cp.Parameter(2 * len(mp))
+        self.mhi = cp.Parameter(2 * len(mp))
         self.pref = cp.Parameter()
         self.eoff = cp.Parameter(len(cfg.e_points()))
         M = np.block([[pr.Qb, pr.Sb], [pr.Sb.T, pr.Rb]])
@@ -182,8 +190,9 @@ class CvxpyMpc:
             cons.append(Z[k + 1] == pr.Ae @ Z[k] + pr.Be @ U[k])
         cost += cp.quad_form(Z[N, :nc], (pr.P + pr.P.T) / 2)
         cost += cfg.soft_weight * cp.sum(s) + 0.5e-3 * cp.sum_squares(s)
-        vf = 0.5 * (U[:, 0] - U[:, 1])
-        vb = 0.5 * (U[:, 0] + U[:, 1])
+        uu = U[mp] - Z[mp, :nc] @ pr.Kx.T  # inputs at the clamped block starts
+        vf = 0.5 * (uu[:, 0] - uu[:, 1])
+        vb = 0.5 * (uu[:, 0] + uu[:, 1])
         cons += [vf >= self.mlo[0::2], vf <= self.mhi[0::2],
                  vb >= self.mlo[1::2], vb <= self.mhi[1::2]]
         for k in cfg.pitch_points():
@@ -199,14 +208,15 @@ class CvxpyMpc:
     def solve(self, pi: np.ndarray):
         lay, cfg, qp = self.lay, self.cfg, self.qp
         self.dz0.value = pi[:lay.nc]
-        self.mlo.value = qp.l0[lay.motor_rows] + qp.Gl[lay.motor_rows] @ pi
-        self.mhi.value = qp.u0[lay.motor_rows] + qp.Gu[lay.motor_rows] @ pi
+        nc = lay.nc
+        self.mlo.value = qp.l0[lay.motor_rows] + qp.Gl[lay.motor_rows, nc:] @ pi[nc:]
+        self.mhi.value = qp.u0[lay.motor_rows] + qp.Gu[lay.motor_rows, nc:] @ pi[nc:]
         self.pref.value = float(pi[lay.pi_pref])
         tb = cfg.block * cfg.dt
         self.eoff.value = np.array([pi[lay.pi_e0] + pi[lay.pi_edot] * k * tb
                                     for k in cfg.e_points()])
         self.prob.solve(**self.kw)
-        return self.U.value[0], self.prob.status
+        return self.U.value[0] - self.qp.pred.Kx @ pi[:self.lay.nc], self.prob.status
 
 
 # --- runs --------------------------------------------------------------------------
@@ -253,7 +263,7 @@ def check_first_moves(qp_tight: CondensedQp, plain: PlainSparse, cvx: CvxpyMpc, 
     worst = 0.0
     for pi in pis:
         qp_tight.solve(pi)
-        u_c = qp_tight.x[:2]
+        u_c = qp_tight.inputs(pi[:qp_tight.layout.nc])[0]
         u_p, _ = plain.solve(pi)
         u_x, _ = cvx.solve(pi)
         d = max(np.abs(u_c - u_p).max(), np.abs(u_c - u_x).max())

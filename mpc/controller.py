@@ -211,8 +211,7 @@ class MpcController:
         elif not math.isfinite(float(sol @ sol)):
             cause = Cause.NONFINITE
         if cause == Cause.NONE:
-            du = sol[:2 * lay.n_blocks].reshape(lay.n_blocks, 2)
-            self._plan = du + u_ref
+            self._plan = self.qp.inputs(dz) + u_ref
             self._plan_t = t
             u, src = self._plan[0].copy(), Source.QP
         else:
@@ -276,5 +275,5 @@ class MpcController:
         integrator state, without applying anything (for tests and benchmarks)."""
         dz, z_ref, u_ref, _, _ = self._deviation(x_hat, r)
         self.qp.solve(self._fill(dz, z_ref, u_ref, x_hat))
-        return self.qp.x[:2] + u_ref, u_ref - self.pred.K @ dz
+        return self.qp.inputs(dz)[0] + u_ref, u_ref - self.pred.K @ dz
 

@@ -4,13 +4,17 @@ The prediction model is the report's linearization at hover (eq. 23a,
 :func:`hw.linear.linearize`), with inputs ``u = [Vs_tilde, Vd]``, augmented
 with the integral of the tracking error as in the LQR+I baseline (eq. 20):
 ``gamma' = C x - r_c``. It is discretized at the 500 Hz loop (ZOH, section
-5.1) and *lifted* to blocks of ``block`` loop steps over which the input is
-held (move blocking). The stage cost of one block is the sum of the 2 ms
-stage costs ``dt (z' Q z + u' R u)`` over the block, so the blocked MPC is an
-exact finite-horizon problem on the lifted system, and its terminal cost
-is the lifted system's discrete Riccati solution (with the cross term the
-lifting produces): the unconstrained MPC's first move is then the LQR of the
-lifted system, which :func:`lifted_lqr` returns for the test.
+5.1) and *lifted* to blocks of ``block`` loop steps (move blocking). By
+default the prediction is pre-stabilized: inside the prediction the input
+at each 2 ms step is ``u = v - K z`` with K the 2 ms LQR of the same
+weights, and the decision v is held over each block. The stage cost of a
+block is the sum of the 2 ms stage costs ``dt (z' Q z + u' R u)`` over it,
+and the terminal cost is the 2 ms LQR's Riccati solution, so without active
+limits v = 0 is optimal and the MPC's first move is exactly that LQR's,
+whatever the block length (the test); ``K`` is what :func:`build` returns.
+Without pre-stabilization the input itself is blocked, the terminal cost
+is the lifted system's DARE (with the cross term the lifting produces) and
+the first move is the lifted system's LQR.
 
 Two modes (:class:`Mode`):
 
@@ -92,6 +96,13 @@ class MpcConfig:
         ``soft_dense`` blocks, then every ``soft_stride``-th block and the last;
         elevation (slower) every ``e_stride``-th block and the last. Fewer
         rows make each solver iteration cheaper.
+    prestabilize
+        Predict with the 2 ms LQR in the loop, u = v - K z, and block the
+        correction v (the closed-loop paradigm). The unconstrained optimum is
+        then v = 0: the first move is the 2 ms LQR whatever the block length,
+        and the terminal cost is its Riccati solution. False: block the input
+        itself; the unconstrained first move is then the LQR of the lifted
+        (block * dt) system, whose gains are 8 % softer at 50 ms blocks.
     du_max
         Optional rate limit on [Vs, Vd], V/s (None: no rate constraint).
     osqp
@@ -109,6 +120,7 @@ class MpcConfig:
     soft_dense: int = 8
     soft_stride: int = 2
     e_stride: int = 3
+    prestabilize: bool = True
     du_max: float | None = None
     dt: float = PLANT_DT
     osqp: dict = field(default_factory=lambda: dict(OSQP_SETTINGS))
@@ -118,6 +130,19 @@ class MpcConfig:
         n = self.n_blocks
         return tuple(k for k in range(1, n + 1)
                      if k <= self.soft_dense or k % self.soft_stride == 0 or k == n)
+
+    def motor_points(self) -> tuple[int, ...]:
+        """Blocks k (0..N-1) whose starting input carries the per-motor clamp.
+
+        Every block when the input itself is blocked (the rows are plain bounds);
+        pre-stabilized, the input depends on the predicted state (dense rows), so
+        the clamp is imposed like the pitch limit: on the first ``soft_dense``
+        blocks, then every ``soft_stride``-th. The first move is always clamped.
+        """
+        n = self.n_blocks
+        if not self.prestabilize:
+            return tuple(range(n))
+        return tuple(k for k in range(n) if k < self.soft_dense or k % self.soft_stride == 0)
 
     def e_points(self) -> tuple[int, ...]:
         """Blocks k (1..N) whose end state carries the soft elevation limit."""
@@ -135,10 +160,11 @@ class MpcConfig:
 #: no duality-gap test; termination checked every 5 iterations; an iteration
 #: cap after which the controller falls back. rho and the tolerances were
 #: chosen on the report's pitch/elevation-rate steps into the clamp (10 s,
-#: 5000 steps): rho = 0.1, eps = 1e-3 gave median 5 / p99 35 iterations and
-#: no capped step; eps = 1e-4 doubled the iterations for an IAE change < 1 %.
+#: 5000 steps, pre-stabilized): rho 0.05 and eps 1e-3 gave median 5 / p99 10
+#: iterations and no capped step (rho 0.3: p99 65, 12 capped; 1.0: 40 capped);
+#: eps 1e-4 doubled the iterations for an IAE change under 1 %.
 OSQP_SETTINGS = dict(
-    eps_abs=1e-3, eps_rel=1e-3, max_iter=80, rho=0.1, sigma=1e-6, alpha=1.6,
+    eps_abs=1e-3, eps_rel=1e-3, max_iter=80, rho=0.05, sigma=1e-6, alpha=1.6,
     adaptive_rho=False, polishing=False, warm_starting=True, check_termination=5,
     check_dualgap=False,
     scaling=10, verbose=False,
@@ -152,7 +178,9 @@ class Prediction:
     Shapes: nc core states z = [x; gamma], 2 inputs.
     A (nc, nc), B (nc, 2): z_{k+1} = A z_k + B u_k over one block;
     Qb (nc, nc), Sb (nc, 2), Rb (2, 2): block stage cost z'Qb z + 2 z'Sb u + u'Rb u;
-    P (nc, nc): terminal cost (lifted DARE), K (2, nc): its LQR gain u = -K z;
+    P (nc, nc): terminal cost, K (2, nc): the LQR gain u = -K z the unconstrained
+    MPC reproduces; Kx (2, nc): the feedback inside the prediction (K when
+    pre-stabilized, else zero): the input at each 2 ms step is u = v - Kx z;
     Ae, Be: the same with the elevation deviation appended as last state;
     target (nc + 2, 2): [z_ref; u_ref] = target @ r_tracked (steady state).
     """
@@ -165,6 +193,7 @@ class Prediction:
     Rb: np.ndarray
     P: np.ndarray
     K: np.ndarray
+    Kx: np.ndarray
     Ae: np.ndarray
     Be: np.ndarray
     target: np.ndarray
@@ -238,19 +267,26 @@ def _augmented(design: RigParams, mode: Mode):
     return a, b, ae, be, a6, b6, idx, tracked
 
 
-def _lift(ad, bd, q, r, block, dt):
-    """Lifted block (A, B) and block cost (Qb, Sb, Rb) of held inputs over ``block`` steps."""
+def _lift(ad, bd, q, r, block, dt, kx=None):
+    """Lifted block (A, B) and block cost (Qb, Sb, Rb) over ``block`` steps.
+
+    The decision v is held over the block; the input at each 2 ms step is
+    u_j = v - kx z_j (kx None: u = v, plain move blocking).
+    """
     n = ad.shape[0]
+    kx = np.zeros((2, n)) if kx is None else kx
+    acl = ad - bd @ kx
     ak = np.eye(n)
     gk = np.zeros((n, 2))
     qb, sb, rb = np.zeros((n, n)), np.zeros((n, 2)), np.zeros((2, 2))
     for _ in range(block):
-        # z_j = ak z + gk u: add dt (z_j' Q z_j + u' R u)
-        qb += dt * ak.T @ q @ ak
-        sb += dt * ak.T @ q @ gk
-        rb += dt * (gk.T @ q @ gk + r)
-        gk = ad @ gk + bd
-        ak = ad @ ak
+        # z_j = ak z + gk v, u_j = ku z + hu v: add dt (z_j' Q z_j + u_j' R u_j)
+        ku, hu = -kx @ ak, np.eye(2) - kx @ gk
+        qb += dt * (ak.T @ q @ ak + ku.T @ r @ ku)
+        sb += dt * (ak.T @ q @ gk + ku.T @ r @ hu)
+        rb += dt * (gk.T @ q @ gk + hu.T @ r @ hu)
+        gk = acl @ gk + bd
+        ak = acl @ ak
     return ak, gk, qb, sb, rb
 
 
@@ -268,13 +304,22 @@ def build(design: RigParams, cfg: MpcConfig) -> Prediction:
     a, b, ae, be, a6, b6, idx, tracked = _augmented(design, cfg.mode)
     ad, bd = linear.c2d_zoh(a, b, cfg.dt)
     aed, bed = linear.c2d_zoh(ae, be, cfg.dt)
-    A, B, qb, sb, rb = _lift(ad, bd, q, r, cfg.block, cfg.dt)
-    Ae, Be, *_ = _lift(aed, bed, np.zeros_like(aed), r, cfg.block, cfg.dt)
+    nc = a.shape[0]
     try:
-        P, K = lifted_lqr(A, B, qb, sb, rb)
+        if cfg.prestabilize:
+            # the 2 ms LQR of the dt-weighted cost (eq. 18 in discrete time)
+            P, K = lifted_lqr(ad, bd, cfg.dt * q, np.zeros((nc, 2)), cfg.dt * r)
+        else:
+            P = K = None
+        kx = K if cfg.prestabilize else np.zeros((2, nc))
+        A, B, qb, sb, rb = _lift(ad, bd, q, r, cfg.block, cfg.dt, kx)
+        if not cfg.prestabilize:
+            P, K = lifted_lqr(A, B, qb, sb, rb)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ConfigError(f"MPC terminal cost: no stabilizing Riccati solution ({exc}); "
                           "check that every tracked state is weighted in Q") from exc
+    Ae, Be, *_ = _lift(aed, bed, np.zeros_like(aed), r, cfg.block, cfg.dt,
+                       np.hstack([kx, np.zeros((2, 1))]))
     nx = len(idx)
     # steady state (target calculation): A x + B u = 0, x_tracked = r
     m = np.zeros((nx + 2, nx + 2))
@@ -292,7 +337,7 @@ def build(design: RigParams, cfg: MpcConfig) -> Prediction:
     target[:nx] = sol[:nx]
     target[nx + 2:] = sol[nx:]  # gamma_ref = 0
     return Prediction(
-        mode=cfg.mode, A=A, B=B, Qb=qb, Sb=sb, Rb=rb, P=P, K=K, Ae=Ae, Be=Be,
+        mode=cfg.mode, A=A, B=B, Qb=qb, Sb=sb, Rb=rb, P=P, K=K, Kx=kx, Ae=Ae, Be=Be,
         target=target, nx=nx, tracked=tuple(tracked),
         ref_channels=tuple(int(c) for _, c in MODE_TRACKED[cfg.mode]),
         e_dot_index=idx.index(State.E_DOT), p_index=idx.index(State.P),

@@ -49,7 +49,7 @@ class QpLayout:
     m: int  # rows
     slack_p: int  # variable index of the pitch slack
     slack_e: int  # variable index of the elevation slack, -1 without
-    motor_rows: slice  # 2N rows [Vf_0, Vb_0, Vf_1, ...]
+    motor_rows: slice  # rows [Vf_k, Vb_k] for k in cfg.motor_points()
     pi_e0: int
     pi_edot: int
     pi_pref: int
@@ -97,6 +97,14 @@ class CondensedQp:
         F += gam[N].T @ pred.P @ phi[N]
         self.H, self.F = 2 * H, 2 * F  # OSQP minimizes 1/2 x'Px + q'x
         self.U_unc = -np.linalg.solve(self.H, self.F)  # unconstrained dU = U_unc dz_0
+        # the input at the start of block k: u_k = Eu_k x + Fu_k dz_0 (deviation);
+        # with pre-stabilization u_k = v_k - Kx z_k, else u_k = v_k
+        Eu, Fu = np.zeros((nu, n)), np.zeros((nu, nc))
+        for k in range(N):
+            Eu[2 * k:2 * k + 2, :nu] = -pred.Kx @ gam[k]
+            Eu[2 * k:2 * k + 2, 2 * k:2 * k + 2] += np.eye(2)
+            Fu[2 * k:2 * k + 2] = -pred.Kx @ phi[k]
+        self.Eu, self.Fu = Eu, Fu
 
         rows, l0, u0, gl, gu = [], [], [], [], []
 
@@ -110,14 +118,15 @@ class CondensedQp:
         us, ud = lay["pi_uref"], lay["pi_uref"] + 1
         half_vs0 = 0.5 * pred.Vs0
         # per-motor clamp: Vf = (Vs0 + Vs_tilde - Vd) / 2, Vb = (Vs0 + Vs_tilde + Vd) / 2
-        for k in range(N):
+        for k in cfg.motor_points():
             for sign in (-1.0, 1.0):  # Vf, Vb
-                row = np.zeros(n)
-                row[2 * k], row[2 * k + 1] = 0.5, 0.5 * sign
+                c = np.array([0.5, 0.5 * sign])
+                row = c @ Eu[2 * k:2 * k + 2]
                 g = np.zeros(n_pi)
                 g[us], g[ud] = -0.5, -0.5 * sign
+                g[:nc] = -c @ Fu[2 * k:2 * k + 2]
                 add(row, pred.v_min - half_vs0, pred.v_max - half_vs0, g, g.copy())
-        motor_rows = slice(0, 2 * N)
+        motor_rows = slice(0, len(rows))
 
         # soft pitch limit on z_1..z_N: |p_ref + dp_k| <= p_max + s_p. The slack
         # variables are scaled, s = sw * s_var with sw = 1 / soft_weight, so that
@@ -162,17 +171,17 @@ class CondensedQp:
         if cfg.du_max is not None:
             for k in range(N):
                 for i in range(2):
-                    row = np.zeros(n)
-                    row[2 * k + i] = 1.0
-                    if k == 0:
+                    g = np.zeros(n_pi)
+                    if k == 0:  # u_0 - u_prev, u_0 = u_ref + Eu_0 x + Fu_0 dz_0
+                        row = Eu[i].copy()
                         step = cfg.du_max * cfg.dt
-                        g = np.zeros(n_pi)
                         g[lay["pi_uprev"] + i], g[lay["pi_uref"] + i] = 1.0, -1.0
-                        add(row, -step, step, g, g.copy())
+                        g[:nc] = -Fu[i]
                     else:
-                        row[2 * (k - 1) + i] = -1.0
+                        row = Eu[2 * k + i] - Eu[2 * (k - 1) + i]
                         step = cfg.du_max * cfg.block * cfg.dt
-                        add(row, -step, step)
+                        g[:nc] = -(Fu[2 * k + i] - Fu[2 * (k - 1) + i])
+                    add(row, -step, step, g, g.copy())
 
         self.A = np.array(rows)
         self.l0, self.u0 = np.array(l0), np.array(u0)
@@ -232,6 +241,10 @@ class CondensedQp:
         self.x = self._sol.x
         self.y = self._sol.y
         return self.status
+
+    def inputs(self, dz0: np.ndarray) -> np.ndarray:
+        """Input deviations at the start of each block of the last plan, (N, 2) V."""
+        return (self.Eu @ self.x + self.Fu @ dz0).reshape(self.layout.n_blocks, 2)
 
     def slack(self) -> tuple[float, float]:
         """Largest soft-limit violations (pitch, elevation) of the last plan, rad."""

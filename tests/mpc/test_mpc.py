@@ -30,10 +30,11 @@ def _x(report, p=0.1, pd=-0.2, ed=0.05, lam=0.3, lamd=0.1):
 
 
 @pytest.mark.parametrize("mode", [Mode.PITCH_ERATE, Mode.TRAVEL])
-@pytest.mark.parametrize("block,n_blocks", [(25, 30), (1, 40)])
-def test_unconstrained_first_move_is_the_lqr(report, rng, mode, block, n_blocks):
+@pytest.mark.parametrize("block,n_blocks,pre", [(25, 30, True), (1, 40, True), (25, 30, False)])
+def test_unconstrained_first_move_is_the_lqr(report, rng, mode, block, n_blocks, pre):
+    # pre-stabilized: K is the 2 ms LQR; plain blocking: the lifted system's LQR
     cfg = MpcConfig(mode=mode, block=block, n_blocks=n_blocks, p_max=100.0, e_limits=None,
-                    osqp=TIGHT)
+                    prestabilize=pre, osqp=TIGHT)
     c = MpcController(_free(report), cfg)
     for _ in range(3):
         c.gamma = rng.normal(0, 0.05, 2)
@@ -56,13 +57,16 @@ def test_unconstrained_first_move_production_settings(report):
     np.testing.assert_allclose(u_qp, u_lqr, atol=0.02 * np.abs(u_lqr).max())
 
 
-def test_lifted_lqr_at_one_step_is_the_continuous_lqri(report):
-    # block = 1: the lifted LQR is the 2 ms discrete LQR of dt-weighted costs,
-    # which tends to the continuous design as dt -> 0; 2 ms against poles of
-    # at most 2.4 rad/s leaves under 1 % of difference
-    k_d = build(report, MpcConfig(block=1, n_blocks=5)).K
+def test_mpc_lqr_is_the_continuous_lqri(report):
+    # the 2 ms discrete LQR of dt-weighted costs tends to the continuous design
+    # as dt -> 0; 2 ms against poles of at most 2.4 rad/s leaves under 1 %
     k_c = lqri_design(report).K
-    np.testing.assert_allclose(k_d, k_c, rtol=0.01, atol=0.01 * np.abs(k_c).max())
+    for block in (1, 25):
+        k_d = build(report, MpcConfig(block=block)).K
+        np.testing.assert_allclose(k_d, k_c, rtol=0.01, atol=0.01 * np.abs(k_c).max())
+    # plain blocking at 50 ms: the lifted LQR is softer (about 8 % on the pitch gain)
+    k_l = build(report, MpcConfig(prestabilize=False)).K
+    assert 0.85 * k_c[1, 0] < k_l[1, 0] < 0.97 * k_c[1, 0]
 
 
 def test_motor_limits_hold_in_vf_vb(report):
@@ -72,9 +76,11 @@ def test_motor_limits_hold_in_vf_vb(report):
     c.reset()
     v = c.step(0.0, x, r)
     assert c.last_source == Source.QP
-    plan_vf = (report.Vs0 + c._plan[:, 0] - c._plan[:, 1]) / 2
-    plan_vb = (report.Vs0 + c._plan[:, 0] + c._plan[:, 1]) / 2
-    # eps 1e-8: the per-motor rows hold to 1e-6 V over the whole plan
+    k = list(c.cfg.motor_points())  # blocks whose input carries the clamp
+    assert k[0] == 0
+    plan_vf = (report.Vs0 + c._plan[k, 0] - c._plan[k, 1]) / 2
+    plan_vb = (report.Vs0 + c._plan[k, 0] + c._plan[k, 1]) / 2
+    # eps 1e-9: the per-motor rows hold to 1e-6 V on every clamped block
     assert plan_vf.min() >= report.v_min - 1e-6 and plan_vb.max() <= report.v_max + 1e-6
     assert v[1] == pytest.approx(report.v_max, abs=1e-6)  # the back motor is at its clamp
     lqr = LQR(report).vs_vd(x, r)
@@ -119,13 +125,18 @@ def test_fallback_shifted_plan_then_lqr(report):
     c.step(0.0, x, r)
     assert c.last_source == Source.QP
     plan = c._plan.copy()
-    # a solver that stops after one iteration: every step is capped
-    c.qp.solver.update_settings(max_iter=1)
-    v = c.step(0.06, x * 1.5, r)  # 60 ms later: the plan's second block
+    # a solver that stops after one iteration short of tolerances it cannot
+    # meet: every step is capped
+    c.qp.solver.update_settings(max_iter=1, eps_abs=1e-12, eps_rel=1e-12)
+    # far from the warm start and into the clamp (an unconstrained step is
+    # solved by the warm start in one iteration: v = 0 is its optimum)
+    x2 = _x(report, p=-0.4, pd=0.0, ed=0.0)
+    r = np.array([0.45, 0.0, 0.0, 0.0])
+    v = c.step(0.06, x2, r)  # 60 ms later: the plan's second block
     assert c.last_source == Source.PLAN
     vs, vd = report.Vs0 + plan[1, 0], plan[1, 1]
     np.testing.assert_allclose(v, [(vs - vd) / 2, (vs + vd) / 2], atol=1e-12)
-    v = c.step(2.0, x * 1.5, r)  # beyond the 1.5 s horizon: the LQR
+    v = c.step(2.0, x2, r)  # beyond the 1.5 s horizon: the LQR
     assert c.last_source == Source.LQR
     assert np.all(np.isfinite(v)) and np.all(v <= report.v_max) and np.all(v >= report.v_min)
     st = c.stats()
