@@ -2,11 +2,12 @@
 
 Each step: the integral states (eq. 20) and the steady-state target for
 the reference give the initial deviation dz_0; the QP of :mod:`mpc.qp` is
-updated and solved warm-started; the first blocked move is applied. The
+updated and solved warm-started; the plan's first move is applied. The
 solver status is read every step. On a failed or capped solve the step
 falls back, in order, to the previous plan shifted to the current time
-(while it still covers it), then to the lifted LQR's input u = u_ref - K dz_0
-(:func:`mpc.design.lifted_lqr`), clamped to the motor limits. Every step
+(while it still covers it), then to the LQR input u = u_ref - K dz_0 (the
+K of :func:`mpc.design.build`, the law the unconstrained MPC reproduces),
+clamped to the motor limits; with no usable state, to the hover voltages. Every step
 is timed (update + solve + read) and every fallback is counted by cause;
 :meth:`MpcController.stats` returns them. :meth:`step` never raises.
 

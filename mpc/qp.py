@@ -1,12 +1,13 @@
 """The MPC's condensed QP, built once, and its OSQP workspace.
 
-Decision variables: the blocked input deviations dU = [du_0 .. du_{N-1}]
-(2N, V) from the steady input, and one slack per soft limit (scaled by
-``soft_weight``; :meth:`CondensedQp.slack` returns it in rad). The
-states are eliminated (condensing: z_k = Phi_k z_0 + Gamma_k dU), so the
-Hessian is a small dense (2N, 2N) block and the constraint matrix has one
-row per limit and block: the KKT system OSQP factors once (rho fixed) is
-small, and each ADMM iteration is a few microseconds.
+Decision variables: the blocked corrections V = [v_0 .. v_{N-1}] (2N, V)
+(with pre-stabilization the input inside the prediction is u = u_ref + v -
+Kx dz, else u = u_ref + v), and one slack per soft limit (scaled by
+``soft_weight``; :meth:`CondensedQp.slack` returns it in rad). The states
+are eliminated (condensing: z_k = Phi_k z_0 + Gamma_k V), so the Hessian is
+a small dense (2N, 2N) block and the constraint matrix has one row per
+limit and constrained block: the KKT system OSQP factors once (rho fixed)
+is small, and each ADMM iteration takes a few microseconds.
 
 Only the linear term and the bounds depend on the measured state and the
 reference, both affinely in the parameter vector
