@@ -289,7 +289,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     design = params.preset("report_2019")
     cfg = MpcConfig()
-    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (wall-clock "
+          "figures include the time other processes hold the CPU)")
     print(f"QP: {cfg.n_blocks} blocks x {cfg.block} steps x {cfg.dt * 1e3:g} ms = "
           f"{cfg.horizon:g} s horizon at the 500 Hz loop; soft pitch {cfg.p_max} rad, "
           f"elevation {cfg.e_limits} rad, per-motor clamp [-5, 5] V")
@@ -348,6 +349,8 @@ def main(argv=None) -> int:
           f"max {s['max_us']:.1f} us; CPU: median {s['cpu_median_us']:.1f} us, "
           f"p99 {s['cpu_p99_us']:.1f} us, max {s['cpu_max_us']:.1f} us")
     print(f"  iterations: mean {s['mean_iters']:.1f}, max {s['max_iters']}")
+    print(f"  steps over 2 ms of CPU time alone: {s['over_2ms_cpu']} = "
+          f"{100 * s['over_2ms_cpu'] / s['steps']:.3f} %")
     print(f"  steps over 2 ms: {s['over_2ms']} = {s['over_2ms_pct']:.3f} % "
           f"(target <= 0.1 %: {'met' if s['over_2ms_pct'] <= 0.1 else 'MISSED'})")
     print(f"    causes: iteration cap {s['over_2ms_max_iter']}, other solver status "

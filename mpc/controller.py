@@ -98,6 +98,7 @@ class MpcStats:
         solved = over & (self.cause == Cause.NONE)
         preempted = solved & (self.solve_s - self.cpu_s > 0.5 * DEADLINE)
         out["over_2ms_preempted"] = int(np.sum(preempted))
+        out["over_2ms_cpu"] = int(np.sum(self.cpu_s > DEADLINE))  # by CPU time alone
         out["over_2ms_slow_solve"] = int(np.sum(solved & ~preempted))
         # iterations of the late steps: far below the cap means the solver was
         # not the cause (the machine was: preemption, or steal time on a VM)
