@@ -215,3 +215,14 @@ def test_offset_free_against_thrust_bias(report):
     assert err_l > 0.03  # the bias does show without integral action
     assert err_m < 0.1 * err_l
     assert abs(np.mean(m.signals["x_e_dot"][-n:])) < 1e-3  # rad/s: holds its elevation
+
+
+def test_soft_elevation_limit_holds(report):
+    # 0.3 rad/s of elevation rate for 2.5 s would climb 0.75 rad: past the 0.45 rad limit
+    refs = R.References(e_dot=R.step(0.3, 0.2) + R.step(-0.3, 2.7))
+    cfg = sim.RunConfig(duration=4.0, references=refs, e0=-report.e_offset)
+    m = sim.run(report, MpcController(report, MpcConfig(e_limits=(-0.45, 0.45))), cfg)
+    q = sim.run(report, LQRI(report), cfg)
+    # soft margin 0.01 rad, as for pitch
+    assert np.max(m.signals["x_e"]) < 0.45 + 0.01
+    assert np.max(q.signals["x_e"]) > 0.45 + 0.1
