@@ -66,6 +66,10 @@ def run_scenario(sc: Scenario, design: RigParams, other: RigParams,
                  cfg: MpcConfig | None = None) -> ScenarioResult:
     """Run ``sc`` with both controllers; ``other`` is the mismatched plant."""
     plant = plant_for(sc, design, other)
+    # the encoder offset is a calibration read off the rig at rest, not a model
+    # parameter to get wrong: the controllers know the plant's (the MPC needs
+    # it for the true elevation of its soft limit; the LQR does not use it)
+    design = design.with_(e_offset=plant.e_offset)
     mpc, lqr = controllers(sc, design, cfg)
     rc = sc.run_config(plant)
     metrics, logs = {}, {}

@@ -131,14 +131,12 @@ def select(spec: str) -> list[Scenario]:
 def perturbed(design: RigParams) -> RigParams:
     """The documented stand-in for identified parameters when none are given.
 
-    Kf -8 %, J_p +15 %, J_e +5 %, J_lambda +10 %, e_offset +2 deg, and the
-    damping Table 1 leaves out (d_p 0.02, d_e 0.08, d_lambda 0.12 N m s/rad):
-    the size of the differences an identification on the rig logs finds
-    against Table 1.
+    Kf -8 %, J_p +15 %, J_e +5 %, J_lambda +10 %, and the damping Table 1
+    leaves out (d_p 0.02, d_e 0.08, d_lambda 0.12 N m s/rad): the size of the
+    differences an identification on the rig logs finds against Table 1.
     """
     return design.with_(Kf=design.Kf * 0.92, J_p=design.J_p * 1.15, J_e=design.J_e * 1.05,
                         J_lambda=design.J_lambda * 1.10,
-                        e_offset=design.e_offset + math.radians(2.0),
                         d_p=0.02, d_e=0.08, d_lambda=0.12,
                         name=f"{design.name}+perturbed")
 
