@@ -20,15 +20,22 @@ is the exact map from body rates to [p_dot, e_dot, lambda_dot]; e > 0 lifts
 the head. At rest the specific force is
 g [sin e, -sin p cos e, -cos p cos e], the exact form of eq. (24).
 The conversions back (eq. 22, 25, 26) live in :mod:`estimation.convert`.
+
+The noise-free equations take floats/numpy or CasADi expressions, and
+:func:`imu_function` makes them a CasADi function of the model's inputs, so
+the FMU (:mod:`hw.fmu`) generates its IMU outputs from this same code.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
 
+import casadi as ca
 import numpy as np
 
+from hw import model
 from hw.errors import ConfigError
 from hw.params import RigParams
 
@@ -71,51 +78,109 @@ class ImuConfig:
             raise ConfigError(f"ImuConfig.jitter must be < 0.5 of the period, got {self.jitter}")
 
 
-def body_rates(p: float, e: float, euler_rates: np.ndarray) -> np.ndarray:
-    """Body angular rate (3,) rad/s from [p_dot, e_dot, lambda_dot]: the inverse of eq. (22)."""
-    pd, ed, ld = euler_rates
-    sp, cp, se, ce = math.sin(p), math.cos(p), math.sin(e), math.cos(e)
-    return np.array([pd - ld * se, ed * cp + ld * ce * sp, -ed * sp + ld * ce * cp])
+#: CasADi types: given one of them, the equations build an expression instead of a
+#: number. An exact-type test (a set lookup, ~15 ns) keeps the float path fast.
+_SYMBOLIC = frozenset((ca.SX, ca.MX, ca.DM))
 
 
-def _head_acceleration(x, xdot, l_h: float) -> tuple[float, float, float, float, float]:
-    """Head acceleration in the frame turned by lambda (x along the arm, z down), and sin/cos e."""
-    e, ed, ld = float(x[2]), float(x[3]), float(x[5])
-    edd, ldd = float(xdot[3]), float(xdot[5])
-    se, ce = math.sin(e), math.cos(e)
+# The equations are written once, as arithmetic on scalars plus sin/cos of
+# the angles (_rates, _head_terms, _rotate). The public functions only pick
+# the scalars out and take sin/cos with math (floats, numpy: the 500 Hz
+# path) or with CasADi (SX/MX/DM: the FMU's generated code, hw.fmu).
+
+def _rates(pd, ed, ld, sp, cp, se, ce):
+    """Inverse of eq. (22): [p_dot, e_dot, lambda_dot] -> body rates."""
+    return pd - ld * se, ed * cp + ld * ce * sp, -ed * sp + ld * ce * cp
+
+
+def _head_terms(ed, ld, edd, ldd, l_h, se, ce):
+    """Head acceleration in the frame turned by lambda (x along the arm, z down)."""
     return (l_h * (-ce * ed * ed - se * edd - ld * ld * ce),
             l_h * (ldd * ce - 2.0 * ld * ed * se),
-            l_h * (se * ed * ed - ce * edd), se, ce)
+            l_h * (se * ed * ed - ce * edd))
 
 
-def _to_body(v0: float, v1: float, v2: float, p: float, se: float, ce: float):
-    """Rotate a vector of the lambda-turned frame into the body frame: Rx(p)^T Ry(e)^T v."""
+def _rotate(v0, v1, v2, sp, cp, se, ce):
+    """A vector of the lambda-turned frame in the body frame: Rx(p)^T Ry(e)^T v."""
     fx = ce * v0 - se * v2
     fz = se * v0 + ce * v2
-    sp, cp = math.sin(p), math.cos(p)
     return fx, cp * v1 + sp * fz, -sp * v1 + cp * fz
 
 
-def body_acceleration(x: np.ndarray, xdot: np.ndarray, l_h: float) -> np.ndarray:
+def _sym_sincos(p, e):
+    return ca.sin(p), ca.cos(p), ca.sin(e), ca.cos(e)
+
+
+def body_rates(p, e, euler_rates):
+    """Body angular rate (3,) rad/s from [p_dot, e_dot, lambda_dot]: the inverse of eq. (22).
+
+    Floats/numpy give an ndarray (3,); CasADi SX/MX/DM give a (3, 1) expression.
+    """
+    if type(euler_rates) in _SYMBOLIC or type(p) in _SYMBOLIC or type(e) in _SYMBOLIC:
+        w = _rates(euler_rates[0], euler_rates[1], euler_rates[2], *_sym_sincos(p, e))
+        return ca.vertcat(*w)
+    pd, ed, ld = euler_rates
+    return np.array(_rates(pd, ed, ld, math.sin(p), math.cos(p), math.sin(e), math.cos(e)))
+
+
+def _force(x, xdot, l_h, g):
+    """Specific force (3-tuple or (3, 1) expression) in the body frame, gravity g along z."""
+    if (type(x) in _SYMBOLIC or type(xdot) in _SYMBOLIC or type(l_h) in _SYMBOLIC
+            or type(g) in _SYMBOLIC):
+        trig = _sym_sincos(x[0], x[2])
+        a0, a1, a2 = _head_terms(x[3], x[5], xdot[3], xdot[5], l_h, trig[2], trig[3])
+        return ca.vertcat(*_rotate(a0, a1, a2 - g, *trig))
+    p, e = float(x[0]), float(x[2])
+    se, ce = math.sin(e), math.cos(e)
+    a0, a1, a2 = _head_terms(float(x[3]), float(x[5]), float(xdot[3]), float(xdot[5]),
+                             l_h, se, ce)
+    return np.array(_rotate(a0, a1, a2 - g, math.sin(p), math.cos(p), se, ce))
+
+
+def body_acceleration(x, xdot, l_h):
     """The head's own acceleration in the body frame (3,) m/s^2, gravity excluded.
 
     The head is a point on the pitch axis at l_h from the elevation axis,
     which crosses the travel axis: tangential (l_h e_ddot, l_h lambda_ddot
     cos e), centripetal (l_h e_dot^2, l_h lambda_dot^2 cos e) and Coriolis
     (2 l_h lambda_dot e_dot sin e) terms. x, xdot: the model's state and its
-    derivative (at least 6 entries).
+    derivative (at least 6 entries), floats/numpy (-> ndarray (3,)) or
+    CasADi (-> (3, 1) expression).
     """
-    a0, a1, a2, se, ce = _head_acceleration(x, xdot, l_h)
-    return np.array(_to_body(a0, a1, a2, float(x[0]), se, ce))
+    return _force(x, xdot, l_h, 0.0)
 
 
-def specific_force(x: np.ndarray, xdot: np.ndarray, l_h: float, g: float) -> np.ndarray:
+def specific_force(x, xdot, l_h, g):
     """Accelerometer reading (3,) m/s^2 without bias or noise, in the body frame.
 
-    Gravity (eq. 24, exact) plus :func:`body_acceleration`.
+    Gravity (eq. 24, exact) plus :func:`body_acceleration`; floats/numpy or
+    CasADi as there.
     """
-    a0, a1, a2, se, ce = _head_acceleration(x, xdot, l_h)
-    return np.array(_to_body(a0, a1, a2 - g, float(x[0]), se, ce))
+    return _force(x, xdot, l_h, g)
+
+
+@cache
+def imu_function(motor_lag: bool = False) -> ca.Function:
+    """The noise-free IMU as a CasADi function of the model's own inputs.
+
+    ``heli_imu(x, u, theta, d) -> imu`` with imu = [gx, gy, gz] rad/s
+    (:func:`body_rates`) and [ax, ay, az] m/s^2 (:func:`specific_force`),
+    shape (6, 1); x (nx,), u (2,) commanded V, theta (N_THETA,), d (3,) N m
+    as in :func:`hw.model.dynamics`, whose xdot gives the accelerations and
+    whose theta gives l_h and g. The FMU generates C code from it.
+    """
+    nx = model.nx_of(motor_lag)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", model.NU)
+    th = ca.SX.sym("theta", model.N_THETA)
+    d = ca.SX.sym("d", model.ND)
+    xdot = model.dynamics(motor_lag)(x, u, th, d)
+    l_h, g = th[model.THETA_INDEX["l_h"]], th[model.THETA_INDEX["g"]]
+    y = ca.vertcat(body_rates(x[model.State.P], x[model.State.E],
+                              x[[model.State.P_DOT, model.State.E_DOT,
+                                 model.State.LAMBDA_DOT]]),
+                   specific_force(x, xdot, l_h, g))
+    return ca.Function("heli_imu", [x, u, th, d], [y], ["x", "u", "theta", "d"], ["imu"])
 
 
 class Imu:

@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 
-from hw import params
+from hw import model, params
 from hw.errors import ConfigError
-from hw.imu import Imu, ImuConfig, body_rates, specific_force
+from hw.imu import (
+    Imu,
+    ImuConfig,
+    body_acceleration,
+    body_rates,
+    imu_function,
+    specific_force,
+)
 from hw.sim import PLANT_DT
 
 QUIET = ImuConfig(jitter=0.0, gyro_noise=0.0, acc_noise=0.0, gyro_bias=0.0, acc_bias=0.0,
@@ -169,3 +177,41 @@ def test_quiet_sensor_reads_the_model_exactly():
 def test_config_rejects_bad_values(kw, match):
     with pytest.raises(ConfigError, match=match):
         ImuConfig(**kw)
+
+
+@pytest.mark.parametrize("lag", [False, True])
+def test_casadi_function_equals_the_float_path(lag, rng):
+    """heli_imu (the FMU's IMU code) is the float equations on the model's own xdot."""
+    design = params.preset("heli_3_10").with_(tau_m=0.05 if lag else 0.0, d_e=0.05,
+                                              c_lambda=0.01, k_pitch=0.02)
+    theta = model.theta_of(design)
+    f, rhs = imu_function(lag), model.dynamics(lag)
+    nx = model.nx_of(lag)
+    worst = 0.0
+    for _ in range(200):
+        x = np.r_[rng.uniform(-1.2, 1.2), rng.normal(0, 2), rng.uniform(-1, 1), rng.normal(0, 2),
+                  rng.uniform(-4, 4), rng.normal(0, 2), rng.uniform(0, 10, nx - 6)]
+        u, d = rng.uniform(-2, 12, 2), rng.normal(0, 0.1, 3)  # beyond the clamp too
+        got = f(x, u, theta, d).full().ravel()
+        xdot = rhs(x, u, theta, d).full().ravel()
+        ref = np.r_[body_rates(x[0], x[2], x[[1, 3, 5]]),
+                    specific_force(x, xdot, design.l_h, design.g)]
+        worst = max(worst, float(np.max(np.abs(got - ref))))
+    # the same arithmetic in the same order; only libm vs CasADi's evaluation may round apart
+    assert worst <= 1e-12
+
+
+def test_symbolic_calls_give_casadi_expressions(rng):
+    """Every noise-free equation accepts SX and MX and evaluates to the float result."""
+    x, xdot = rng.normal(size=6), rng.normal(size=6)
+    for sym in (ca.SX, ca.MX):
+        xs, xds = sym.sym("x", 6), sym.sym("xd", 6)
+        lh = sym.sym("l_h")
+        exprs = [body_rates(xs[0], xs[2], xs[[1, 3, 5]]), specific_force(xs, xds, lh, 9.81),
+                 body_acceleration(xs, xds, lh)]
+        assert all(isinstance(e, sym) and e.shape == (3, 1) for e in exprs)
+        f = ca.Function("f", [xs, xds, lh], exprs)
+        vals = [v.full().ravel() for v in f(x, xdot, 0.66)]
+        np.testing.assert_allclose(vals[0], body_rates(x[0], x[2], x[[1, 3, 5]]), atol=1e-14)
+        np.testing.assert_allclose(vals[1], specific_force(x, xdot, 0.66, 9.81), atol=1e-14)
+        np.testing.assert_allclose(vals[2], body_acceleration(x, xdot, 0.66), atol=1e-14)
