@@ -34,8 +34,9 @@ def stage_report_controllers(out: Path, plant: params.RigParams, design: params.
         simcli.plot(run, out / f"{name}_pitch_step.png",
                     f"{name} (design {design.name}) on {plant.name}: 17.2 deg pitch step")
         results[name] = simcli.summarize(run, plant)
-        log(f"  {name:5s} IAE pitch {results[name]['iae_pitch_rad_s']:.4f} rad s, final "
-            f"pitch error {math.degrees(results[name]['final_pitch_error_rad']):+.3f} deg")
+        log(f"  {name:5s} IAE pitch {results[name]['iae']['x_p']:.4f} rad s, overshoot "
+            f"{100 * results[name]['overshoot']:.1f} %, steady-state error "
+            f"{math.degrees(results[name]['ss_error']):+.3f} deg")
     return results
 
 

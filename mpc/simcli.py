@@ -24,7 +24,10 @@ from hw import params as hparams
 from hw import references as R
 from hw import sim
 from hw.errors import ConfigError, HelilabError
-from mpc import baseline
+from mpc import baseline, metrics
+from mpc.controller import MpcController
+from mpc.design import MpcConfig
+from mpc.travel import TravelLQR, travel_mpc
 
 SCENARIOS = {
     # the report's pitch step of 17.2 deg (section 3.2), elevation held
@@ -36,41 +39,43 @@ SCENARIOS = {
     "pitch-sine": lambda: R.References(p=R.sine(math.radians(20), 0.2, 1.0)),  # section 5.7
     "joystick": lambda: R.References(p=R.joystick(60, math.radians(25), seed=7),
                                      e_dot=R.joystick(60, 0.15, seed=8)),
+    # travel steps (use a travel controller: travel-lqr or travel-mpc)
+    "travel-step": lambda: R.References(lam=R.step(1.0, 1.0) + R.step(-1.0, 16.0)),
 }
 
-CONTROLLERS = ("pd", "lqr", "lqri")
+CONTROLLERS = ("pd", "lqr", "lqri", "mpc", "travel-lqr", "travel-mpc")
 ESTIMATORS = ("encoders", "kalman", "imu-raw", "predict")
 
 
 def make_controller(name: str, design: hparams.RigParams, dt: float):
+    """A controller of :data:`CONTROLLERS` designed on ``design``, running every dt s."""
     if name == "pd":
         return baseline.PDPitch(design, dt=dt)
     if name == "lqr":
         return baseline.LQR(design, dt=dt)
     if name == "lqri":
         return baseline.LQRI(design, dt=dt)
-    raise HelilabError(f"unknown controller {name!r}")
+    if name == "mpc":
+        return MpcController(design, MpcConfig(dt=dt))
+    if name == "travel-lqr":
+        return TravelLQR(design, dt=dt)
+    if name == "travel-mpc":
+        return travel_mpc(design, dt=dt)
+    raise ConfigError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
 
 
-def summarize(log: hlog.Log, plant: hparams.RigParams) -> dict:
-    """A few numbers of a run: tracking errors, saturation and effort."""
-    dt = log.dt
-    ep = log["p"] - log["p_ref"]
-    eed = log["e_dot"] - log["e_dot_ref"]
-    sat = (np.maximum(log["Vf"], log["Vb"]) > plant.v_max) | \
-        (np.minimum(log["Vf"], log["Vb"]) < plant.v_min)
-    tail = log.t >= log.t[-1] - 1.0
-    return {
-        "duration_s": log.duration + dt,
-        "iae_pitch_rad_s": float(np.sum(np.abs(ep)) * dt),
-        "iae_e_dot_rad": float(np.sum(np.abs(eed)) * dt),
-        "final_pitch_error_rad": float(np.mean(ep[tail])),
-        "final_e_dot_error_rad_s": float(np.mean(eed[tail])),
-        "max_abs_pitch_rad": float(np.max(np.abs(log["p"]))),
-        "elevation_range_rad": [float(np.min(log["e"])), float(np.max(log["e"]))],
-        "time_in_saturation_s": float(np.sum(sat) * dt),
-        "control_effort_V2s": float(np.sum(log["Vf"] ** 2 + log["Vb"] ** 2) * dt),
-    }
+def summarize(log: hlog.Log, plant: hparams.RigParams, travel: bool = False) -> dict:
+    """Scores of a run (:func:`mpc.metrics.score`): IAE, overshoot, settling, saturation..."""
+    lead = ("x_lambda", "lambda_ref") if travel else ("x_p", "p_ref")
+    m = metrics.score(log, plant, (lead, ("x_e_dot", "e_dot_ref")), MpcConfig.p_max, None)
+    return {"duration_s": log.duration + log.dt, **metrics_dict(m)}
+
+
+def metrics_dict(m: metrics.RunMetrics) -> dict:
+    from dataclasses import asdict
+
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in asdict(m).items()}
 
 
 def plot(log: hlog.Log, path: Path, title: str) -> None:
@@ -147,13 +152,19 @@ def main(argv: list[str] | None = None) -> int:
     except (HelilabError, ValueError) as exc:
         print(f"heli-sim: error: {exc}", file=sys.stderr)
         return 2
+    if args.controller.startswith("travel") != (args.scenario == "travel-step"):
+        print("heli-sim: error: travel-step goes with travel-lqr or travel-mpc, and only them",
+              file=sys.stderr)
+        return 2
     try:
         log = sim.run(plant, ctrl, cfg, estimator=estimator, imu=imu)
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         summary = {"controller": args.controller, "scenario": args.scenario,
                    "estimator": args.estimator, "plant": plant.name, "design": design.name,
-                   **summarize(log, plant)}
+                   **summarize(log, plant, travel=args.controller.startswith("travel"))}
+        if hasattr(ctrl, "stats"):
+            summary["mpc"] = ctrl.stats().summary()
         if not np.all(np.isfinite(log["p"])):
             print("heli-sim: error: the simulation diverged (non-finite pitch)", file=sys.stderr)
             return 1
@@ -170,8 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"heli-sim: wrote {out}/log.{args.format}, plot.png, summary.json "
-              f"(IAE pitch {summary['iae_pitch_rad_s']:.4f} rad s)")
+        iae = ", ".join(f"{k} {v:.4f}" for k, v in summary["iae"].items())
+        print(f"heli-sim: wrote {out}/log.{args.format}, plot.png, summary.json (IAE {iae})")
     return 0
 
 

@@ -22,7 +22,8 @@ def test_run_writes_log_plot_summary(tmp_path, capsys):
     assert log.n == 3000 and log.units["p"] == "rad"
     assert (out / "plot.png").stat().st_size > 10_000
     # the 17.2 deg step is reached within 1 deg by the end of a 6 s run
-    assert abs(summary["final_pitch_error_rad"]) < np.radians(1.0)
+    assert abs(log["p"][-1] - log["p_ref"][-1]) < np.radians(1.0)
+    assert summary["iae"]["x_p"] > 0 and summary["overshoot"] < 0.2
 
 
 def test_params_file_and_csv(tmp_path):
@@ -67,3 +68,16 @@ def test_estimator_in_the_loop(tmp_path, capsys):
     late = log.t > 1.0
     assert np.max(np.abs(log["p_hat"][late] - log["p"][late])) < np.radians(1.0)
     assert summary["estimator"] == "kalman"
+
+
+def test_mpc_and_travel(tmp_path, capsys):
+    assert simcli.main(["--controller", "mpc", "--duration", "3", "--out",
+                        str(tmp_path / "mpc"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mpc"]["steps"] == 1500  # one QP per 2 ms step
+    assert simcli.main(["--controller", "travel-lqr", "--scenario", "travel-step",
+                        "--duration", "8", "--out", str(tmp_path / "tr"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert "x_lambda" in summary["iae"]
+    # a travel controller on a pitch scenario is a usage error
+    assert simcli.main(["--controller", "travel-mpc", "--out", str(tmp_path / "x")]) == 2
