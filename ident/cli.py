@@ -1,0 +1,211 @@
+"""``heli-ident``: identify rig parameters from logs, and validate them on others.
+
+Examples::
+
+    heli-ident fit run1.mat run2.mat --layout ksteinsland_part1 --rig heli_3_10 \\
+        --out fit.toml --report fit_report
+    heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
+    heli-ident demo --out demo_fit       # synthetic rig, no files needed
+
+Exit codes: 0 success, 1 the fit failed, 2 bad input (log, layout, option).
+Progress goes to stderr; ``--json`` prints the machine-readable result on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from hw import logio
+from hw import params as hwp
+from hw.errors import ConfigError, LogFormatError, SolverError
+from hw.log import load as load_native
+from ident import experiment as xp
+from ident import fitting, problem, report
+
+EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
+
+
+def _err(msg: str) -> None:
+    print(f"heli-ident: error: {msg}", file=sys.stderr)
+
+
+def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
+    logs = []
+    for p in paths:
+        if layout is None:
+            if Path(p).suffix not in (".npz", ".csv"):
+                raise LogFormatError(f"{p}: a rig log needs --layout (a shipped name such as "
+                                     f"{logio.shipped_layouts()[0]} or a TOML file)")
+            logs.append(load_native(p))
+        else:
+            # files of one run joined by time are given as a+b
+            parts = p.split("+") if "+" in p and not Path(p).exists() else p
+            logs.append(logio.read_log(parts, layout, allow_glitches=allow_glitches))
+    return logs
+
+
+def _parse_free(text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def _bounds(items: list[str]) -> dict[str, tuple[float, float]]:
+    out = {}
+    for it in items:
+        try:
+            name, rng = it.split("=")
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ConfigError(f"--bound {it!r}: expected NAME=LOW:HIGH") from None
+        out[name.strip()] = (lo, hi)
+    return out
+
+
+def _cmd_fit(a) -> int:
+    def say(s: str) -> None:
+        print(s, file=sys.stderr, flush=True)
+
+    logs = _read(a.logs, a.layout, a.allow_glitches)
+    rig = hwp.resolve(a.rig)
+    offset_ref = None
+    if a.offset_ref:
+        imu_logs = _read(a.offset_ref, a.offset_layout or a.layout, False)
+        refs = [xp.imu_offset(lg) for lg in imu_logs]
+        refs = [r for r in refs if r is not None]
+        if not refs:
+            raise LogFormatError(f"{a.offset_ref}: no accelerometer rest samples (e_acc) for "
+                                 f"an elevation-offset reference")
+        val = sum(r[0] for r in refs) / len(refs)
+        offset_ref = (val, max(a.offset_sigma, max(r[1] for r in refs)))
+        say(f"elevation offset reference from the IMU: {val:+.4f} rad")
+    cfg = problem.FitConfig(segment_s=a.segment, max_iter=a.max_iter,
+                            hover=not a.no_hover, offset_ref=offset_ref, progress=say,
+                            bounds=_bounds(a.bound))
+    free = _parse_free(a.free)
+    if free is not None:
+        cfg = replace(cfg, free=free)
+    structure = None if free is not None else a.structure
+    res = fitting.fit(logs, rig, cfg, structure=structure)
+    report.write_params(res, a.out)
+    if a.report:
+        report.write_report(res, fitting.experiments(logs), a.report)
+    summ = res.summary()
+    if a.json:
+        print(report.to_json(summ))
+    else:
+        print(f"structure {res.structure}: {len(res.sources)} log(s), "
+              f"{res.solution.iterations} iterations, {res.solution.seconds:.1f} s")
+        for p in res.stats.params:
+            print(f"  {p.name:9s} = {p.value:11.5g}  +- {p.std_err:9.3g}   95 % CI "
+                  f"[{p.ci_low:.5g}, {p.ci_high:.5g}]")
+        h = res.hover
+        print(f"  hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V")
+        for f in res.log_fits:
+            print(f"  {Path(f.name).name}: free run {_fmt(f.free_run)}, 0.5 s change "
+                  f"{_fmt(f.ahead_change)}")
+        for w in res.stats.warnings:
+            print(f"  warning: {w}")
+        print(f"wrote {a.out}" + (f" and {a.report}/" if a.report else ""))
+    return 0
+
+
+def _fmt(v) -> str:
+    return "/".join(f"{x:.0f}" for x in v) + " % (p/e/lambda)"
+
+
+def _cmd_validate(a) -> int:
+    params = hwp.load(a.params)
+    logs = _read(a.logs, a.layout, a.allow_glitches)
+    ref = hwp.resolve(a.reference)
+    out = fitting.validate(params, logs, reference=ref)
+    if a.json:
+        print(report.to_json(out))
+        return 0
+    print(f"fit % on {len(logs)} held-out log(s): {a.params} vs {ref.name} (Table 1)")
+    print(f"{'log':34s} {'0.5 s change p/e/l':>22s} {'table 1':>16s} {'free run p/e/l':>18s}")
+    for mine, theirs in zip(out["logs"], out["reference_logs"], strict=True):
+        print(f"{Path(mine['log']).name[:34]:34s} {_tri(mine['ahead_change']):>22s} "
+              f"{_tri(theirs['ahead_change']):>16s} {_tri(mine['free_run']):>18s}")
+    print(f"{'pooled':34s} {_tri(out['pooled']['ahead_change']):>22s} "
+          f"{_tri(out['reference_pooled']['ahead_change']):>16s}")
+    h = out["hover"]
+    print(f"hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V "
+          f"({100 * h['rel_error']:+.1f} %)")
+    return 0
+
+
+def _tri(d: dict) -> str:
+    return "/".join(f"{d[k]:.0f}" for k in ("p", "e", "lambda"))
+
+
+def _cmd_demo(a) -> int:
+    res = fitting.demo_fit(a.out)
+    if a.json:
+        print(report.to_json(res.summary()))
+    else:
+        print(f"demo fit written to {a.out}/ (fit.toml, report/)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="heli-ident", description=__doc__.split("\n")[0],
+                                 epilog="examples:" + EXAMPLES,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    f = sub.add_parser("fit", help="fit parameters to logs", epilog="example:" + EXAMPLES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("logs", nargs="+", help="log files (.mat/.csv with --layout, or .npz)")
+    f.add_argument("--layout", help="layout: shipped name or TOML path")
+    f.add_argument("--rig", default="heli_3_10", help="preset or TOML anchoring the geometry")
+    f.add_argument("--out", required=True, help="parameter TOML to write")
+    f.add_argument("--report", help="folder for plots and stats.json")
+    f.add_argument("--structure", default="lag+pendulum", choices=list(fitting.STRUCTURES))
+    f.add_argument("--free", help="comma-separated free parameters (overrides --structure)")
+    f.add_argument("--bound", action="append", default=[], help="NAME=LOW:HIGH (repeatable)")
+    f.add_argument("--segment", type=float, default=2.0, help="shooting segment length, s")
+    f.add_argument("--max-iter", type=int, default=60)
+    f.add_argument("--no-hover", action="store_true", help="drop the hover-voltage reference")
+    f.add_argument("--offset-ref", nargs="+", help="IMU log(s) whose accelerometer pins e_offset")
+    f.add_argument("--offset-layout", help="layout of the --offset-ref logs")
+    f.add_argument("--offset-sigma", type=float, default=0.02, help="std of that reference, rad")
+    f.add_argument("--allow-glitches", action="store_true",
+                   help="fit around voltage glitches instead of rejecting the log")
+    f.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    f.set_defaults(func=_cmd_fit)
+    v = sub.add_parser("validate", help="fit % of parameters on held-out logs")
+    v.add_argument("logs", nargs="+")
+    v.add_argument("--params", required=True, help="parameter TOML (from fit)")
+    v.add_argument("--layout")
+    v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
+    v.add_argument("--allow-glitches", action="store_true")
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=_cmd_validate)
+    d = sub.add_parser("demo", help="fit the built-in synthetic demo logs")
+    d.add_argument("--out", default="demo_fit")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=_cmd_demo)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+    try:
+        return a.func(a)
+    except (LogFormatError, ConfigError) as exc:
+        _err(str(exc))
+        return 2
+    except SolverError as exc:
+        _err(f"fit failed: {exc}")
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""The one-call identification: logs in, parameters with statistics out.
+
+:func:`fit` runs the problem of :mod:`ident.problem`, the statistics of
+:mod:`ident.stats` and the fit % of :mod:`ident.metrics`; :func:`select_structure`
+chooses the model terms by their fit on held-out logs; :func:`demo_fit`
+makes the built-in synthetic demo and fits it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from hw import params as hwp
+from hw.errors import ConfigError
+from hw.log import Log
+from hw.params import RigParams
+from ident import experiment as xp
+from ident import metrics, problem, stats
+
+#: Candidate model structures (free parameters beyond the default set), simplest first.
+STRUCTURES: dict[str, tuple[str, ...]] = {
+    "report": problem.DEFAULT_FREE,
+    "lag": problem.DEFAULT_FREE + ("tau_m",),
+    "lag+pendulum": problem.DEFAULT_FREE + ("tau_m", "k_pitch"),
+    "lag+pendulum+coulomb": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e",
+                                                    "c_lambda"),
+}
+#: A richer structure must lift the held-out score by this much (fit % points) to be chosen.
+PARSIMONY_POINTS = 1.0
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of :func:`fit`.
+
+    params: fitted RigParams; solution: the solver's raw result; stats: the
+    statistics; log_fits: fit % per fitted log; hover: quasi-static hover
+    check; structure: the name of the model structure (free set).
+    """
+
+    params: RigParams
+    solution: problem.Solution = field(repr=False)
+    stats: stats.FitStats = field(repr=False)
+    log_fits: tuple[metrics.LogFit, ...]
+    hover: dict
+    structure: str
+    sources: tuple[str, ...]
+
+    def summary(self) -> dict:
+        """Everything as plain JSON-able data."""
+        sol = self.solution
+        return {
+            "structure": self.structure, "free": list(sol.free), "sources": list(self.sources),
+            "params": self.params.as_dict(),
+            "estimates": {p.name: p.as_dict() for p in self.stats.params},
+            "correlation": {"names": list(sol.free), "matrix": self.stats.corr.tolist()},
+            "residual_variance": self.stats.s2, "dof": self.stats.dof,
+            "residual_scale_rad": dict(zip(xp.OUT_NAMES, sol.sigma.tolist(), strict=True)),
+            "hover_sigma_V": sol.sigma_hover, "hover": self.hover,
+            "warnings": list(self.stats.warnings),
+            "weak_directions": list(self.stats.weak_directions),
+            "whiteness": self.stats.whiteness,
+            "fit_percent": [f.as_dict() for f in self.log_fits],
+            "solver": {"iterations": sol.iterations, "converged": sol.converged,
+                       "seconds": sol.seconds, "segments": sol.segments.n,
+                       "n_residuals": sol.n_res, "n_unknowns": sol.n_par},
+        }
+
+    def toml_tables(self) -> dict[str, dict[str, object]]:
+        """Extra TOML tables for :func:`hw.params.save`: provenance and statistics."""
+        prov = {"structure": self.structure, "free": list(self.solution.free),
+                "logs": list(self.sources), "converged": self.solution.converged,
+                "hover_measured_V": self.hover["measured_V"],
+                "hover_model_V": self.hover["model_V"]}
+        se = {p.name: p.std_err for p in self.stats.params}
+        lo = {p.name: p.ci_low for p in self.stats.params}
+        hi = {p.name: p.ci_high for p in self.stats.params}
+        return {"provenance": prov, "std_err": se, "ci95_low": lo, "ci95_high": hi}
+
+
+def experiments(logs: list[Log | xp.Experiment]) -> list[xp.Experiment]:
+    """Experiments from Logs (Experiments pass through)."""
+    return [lg if isinstance(lg, xp.Experiment) else xp.from_log(lg) for lg in logs]
+
+
+def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
+        cfg: problem.FitConfig | None = None, *, structure: str | None = None) -> FitResult:
+    """Identify the free parameters of ``rig`` (a preset name or RigParams) from logs.
+
+    ``structure`` names an entry of STRUCTURES and overrides ``cfg.free``.
+    Raises ConfigError / LogFormatError on bad input, SolverError on failure.
+    """
+    base = hwp.resolve(rig)
+    cfg = cfg or problem.FitConfig()
+    if structure is not None:
+        if structure not in STRUCTURES:
+            raise ConfigError(f"unknown structure {structure!r}; choose one of "
+                                  f"{list(STRUCTURES)}")
+        cfg = replace(cfg, free=STRUCTURES[structure])
+    exps = experiments(logs)
+    sol = problem.solve(base, exps, cfg)
+    st = stats.compute(sol)
+    fits = tuple(metrics.log_fit(sol.params, ex) for ex in exps)
+    name = structure or next((k for k, v in STRUCTURES.items() if v == tuple(cfg.free)),
+                             "custom")
+    return FitResult(sol.params, sol, st, fits, metrics.hover_check(sol.params, exps), name,
+                     tuple(ex.name for ex in exps))
+
+
+def score(fit_pct: metrics.LogFit) -> float:
+    """Held-out score of a structure: mean 0.5 s-ahead change fit of pitch and elevation."""
+    return float(np.mean(fit_pct.ahead_change[:2]))
+
+
+def select_structure(train: list, held_out: list, rig: str | RigParams,
+                     cfg: problem.FitConfig | None = None,
+                     names: tuple[str, ...] = tuple(STRUCTURES)) -> tuple[str, dict]:
+    """Fit each structure on ``train`` and pick the best on ``held_out``.
+
+    A richer structure wins only when it lifts the held-out score by
+    PARSIMONY_POINTS. Returns (chosen name, {name: {"score", "fit", "result"}}).
+    """
+    cfg = cfg or problem.FitConfig()
+    tr, ho = experiments(train), experiments(held_out)
+    table: dict[str, dict] = {}
+    best, best_score = None, -math.inf
+    for name in names:
+        res = fit(tr, rig, cfg, structure=name)
+        pf = metrics.pooled_fit(res.params, ho)
+        sc = score(pf)
+        table[name] = {"score": sc, "fit": pf.as_dict(), "result": res}
+        if cfg.progress:
+            cfg.progress(f"structure {name}: held-out score {sc:.1f} %")
+        if best is None or sc > best_score + PARSIMONY_POINTS:
+            best, best_score = name, sc
+    return best, table
+
+
+def validate(params: RigParams, logs: list, *, reference: RigParams | None = None) -> dict:
+    """Fit % of ``params`` on logs (held out), with ``reference`` (default Table 1) beside.
+
+    Returns {"logs": [...per log...], "pooled": ..., "reference": ...}.
+    """
+    exps = experiments(logs)
+    ref = reference or hwp.preset("report_2019")
+    return {"params": params.name, "reference": ref.name,
+            "logs": [metrics.log_fit(params, ex).as_dict() for ex in exps],
+            "pooled": metrics.pooled_fit(params, exps).as_dict(),
+            "reference_logs": [metrics.log_fit(ref, ex).as_dict() for ex in exps],
+            "reference_pooled": metrics.pooled_fit(ref, exps).as_dict(),
+            "hover": metrics.hover_check(params, exps)}
+
+
+def demo_logs(n: int = 2, duration: float = 30.0, seed: int = 0) -> list[Log]:
+    """The built-in demo: ``n`` synthetic rig logs (see :mod:`ident.synthetic`)."""
+    from ident import synthetic
+
+    truth = synthetic.synthetic_rig()
+    return [synthetic.make_log(truth, duration=duration, seed=seed + i) for i in range(n)]
+
+
+def demo_fit(out_dir: str | os.PathLike | None = None, *, duration: float = 30.0,
+             seed: int = 0) -> FitResult:
+    """Make the synthetic demo logs, fit them, and (with ``out_dir``) write the results.
+
+    Fits the full structure (lag, pendulum, Coulomb friction) on two 30 s logs
+    of the synthetic rig, anchored on the heli 3-10 geometry. ``out_dir`` gets
+    ``fit.toml`` and a ``report/`` folder (plots, statistics JSON).
+    """
+    logs = demo_logs(2, duration, seed)
+    res = fit(logs, "heli_3_10", structure="lag+pendulum+coulomb")
+    if out_dir is not None:
+        from ident import report
+
+        out = Path(out_dir)
+        report.write_params(res, out / "fit.toml")
+        report.write_report(res, experiments(logs), out / "report")
+    return res

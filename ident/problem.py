@@ -1,0 +1,359 @@
+"""The gray-box identification problem and its Gauss-Newton solver.
+
+Multiple shooting over log segments: every segment of ``segment_s`` seconds
+is simulated from its own initial state (a nuisance variable of the fit,
+6 per segment) over the logged commanded voltages, through the one model of
+:mod:`hw.model` with its per-motor clamp; the physical parameters are shared
+by all segments of all logs. Residuals are the three encoder angles every
+10 ms (the logged rates are 50/(s+50)-filtered derivatives, so they are not
+fitted) plus the absolute references: the quasi-static hover voltage of
+eq. (2b) in flight and, where an IMU saw gravity, the elevation offset.
+
+The solver is Levenberg-Marquardt (Gauss-Newton with damping) on
+``z = [transformed parameters; segment states]`` with CasADi's exact forward
+sensitivities (:mod:`ident.shooting`). The segment states are eliminated per
+iteration by a Schur complement, so a step costs O(nseg) small solves.
+Positive parameters live in log space; every parameter has bounds and can be
+fixed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hw import model
+from hw.errors import ConfigError, SolverError
+from hw.params import RigParams, point_mass_inertias
+from ident import experiment as xp
+from ident.shooting import simulate_batch
+
+DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
+                                 "d_p", "d_e", "d_lambda")
+#: Parameters the fit can free (the others are geometry, masses and the clamp).
+FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda")
+#: Fitted on a linear scale (may be zero or negative); all others in log space.
+LINEAR = frozenset({"e_offset", "k_pitch"})
+#: Starting values for terms a preset leaves at zero (log space cannot start at 0).
+START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0,
+         "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
+OUT_STATES = (model.State.P, model.State.E, model.State.LAMBDA)
+SIGMA_FLOOR = 1e-7  # rad / V: residual scale floor for noise-free data
+
+
+def default_bounds(base: RigParams) -> dict[str, tuple[float, float]]:
+    """Physical search bounds of each fittable parameter (natural units)."""
+    jp, je, jl = point_mass_inertias(base.l_c, base.l_h, base.l_p, base.m_p, base.m_c)
+    return {"Kf": (0.01, 2.0), "J_p": (0.1 * jp, 10 * jp), "J_e": (0.1 * je, 10 * je),
+            "J_lambda": (0.1 * jl, 10 * jl), "e_offset": (-1.4, 1.4),
+            "d_p": (1e-6, 10.0), "d_e": (1e-6, 10.0), "d_lambda": (1e-6, 10.0),
+            "tau_m": (0.002, 1.0), "k_pitch": (-2.0, 2.0),
+            "c_p": (1e-6, 2.0), "c_e": (1e-6, 2.0), "c_lambda": (1e-6, 2.0)}
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Options of one fit.
+
+    free: parameters to fit (others fixed at the base's values); bounds and
+    start override :func:`default_bounds` / the base values; segment_s the
+    shooting segment length, s; hover / offset_ref the absolute references
+    (offset_ref = (e_offset, std) rad, e.g. from :func:`ident.experiment.imu_offset`).
+    """
+
+    free: tuple[str, ...] = DEFAULT_FREE
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    start: dict[str, float] = field(default_factory=dict)
+    segment_s: float = 2.0
+    max_iter: int = 60
+    ftol: float = 1e-9
+    hover: bool = True
+    hover_sigma_min: float = 0.05
+    offset_ref: tuple[float, float] | None = None
+    reweight: int = 2
+    progress: Callable[[str], None] | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Raw result of the solver (statistics come from :mod:`ident.stats`).
+
+    params: fitted RigParams; free names; z (nf,) transformed estimate;
+    dtheta_dz (nf,); info_z (nf, nf) reduced Gauss-Newton information of the
+    weighted residuals (segment states eliminated); sigma per output channel
+    (3,) rad and hover (V); x0 (nseg, nx) fitted segment initial states;
+    residuals (nseg, M, 3) unweighted; hover_points (k, 3); n_res, n_par.
+    """
+
+    params: RigParams
+    free: tuple[str, ...]
+    z: np.ndarray
+    dtheta_dz: np.ndarray
+    info_z: np.ndarray
+    ssr: float
+    n_res: int
+    n_par: int
+    sigma: np.ndarray
+    sigma_hover: float
+    x0: np.ndarray
+    residuals: np.ndarray
+    hover_points: np.ndarray
+    hover_residuals: np.ndarray
+    z_bounds: np.ndarray
+    iterations: int
+    converged: bool
+    seconds: float
+    segments: xp.Segments = field(repr=False, compare=False)
+
+
+class _Problem:
+    """Residuals and Jacobians of one fit (internal)."""
+
+    def __init__(self, base: RigParams, exps: list[xp.Experiment], cfg: FitConfig):
+        unknown = [k for k in cfg.free if k not in FITTABLE]
+        if unknown:
+            raise ConfigError(f"cannot fit {unknown}; fittable parameters are {FITTABLE}")
+        if not cfg.free:
+            raise ConfigError("no free parameters")
+        self.cfg = cfg
+        self.exps = exps
+        self.free = tuple(cfg.free)
+        start = {k: getattr(base, k) for k in self.free}
+        for k in self.free:
+            if k not in LINEAR and start[k] <= 0:
+                start[k] = START[k]
+        start.update(cfg.start)
+        bounds = default_bounds(base) | dict(cfg.bounds)
+        self.lag = "tau_m" in self.free or base.tau_m > 0
+        if self.lag and "tau_m" not in self.free and base.tau_m <= 0:
+            raise ConfigError("tau_m must be > 0 for the motor-lag structure")
+        self.base = base.with_(**{k: float(v) for k, v in start.items()})
+        self.theta0 = model.theta_of(self.base)
+        self.idx = np.array([model.THETA_INDEX[k] for k in self.free])
+        self.is_log = np.array([k not in LINEAR for k in self.free])
+        lo = np.array([bounds[k][0] for k in self.free], dtype=float)
+        hi = np.array([bounds[k][1] for k in self.free], dtype=float)
+        if np.any(lo >= hi):
+            bad = [k for k, a, b in zip(self.free, lo, hi, strict=True) if a >= b]
+            raise ConfigError(f"empty bounds (lower >= upper) for {bad}")
+        for k, a, b in zip(self.free, lo, hi, strict=True):
+            v = start[k]
+            if not (a <= v <= b):
+                raise ConfigError(f"start value of {k} = {v} lies outside its bounds [{a}, {b}]")
+        self.zlo = np.where(self.is_log, np.log(np.maximum(lo, 1e-300)), lo)
+        self.zhi = np.where(self.is_log, np.log(hi), hi)
+        self.seg = xp.segments(exps, cfg.segment_s)
+        self.nx = model.nx_of(self.lag)
+        nf = len(self.free)
+        self.nf = nf
+        hp = [xp.hover_points(ex, self.base) for ex in exps] if cfg.hover else []
+        self.hover = np.vstack(hp) if hp else np.zeros((0, 3))
+        self.w = np.ones(3) / 0.01
+        self.w_hover = 1.0 / 0.2
+        self.w_off = 0.0 if cfg.offset_ref is None else 1.0 / max(cfg.offset_ref[1], 1e-4)
+        self.off_ref = 0.0 if cfg.offset_ref is None else cfg.offset_ref[0]
+
+    # --- parameter transforms -------------------------------------------------------
+    def z_of(self, theta: np.ndarray) -> np.ndarray:
+        v = theta[self.idx]
+        return np.where(self.is_log, np.log(np.where(self.is_log, v, 1.0)), v)
+
+    def theta_of(self, z: np.ndarray) -> np.ndarray:
+        th = self.theta0.copy()
+        th[self.idx] = np.where(self.is_log, np.exp(z), z)
+        return th
+
+    def dtheta_dz(self, z: np.ndarray) -> np.ndarray:
+        return np.where(self.is_log, np.exp(z), 1.0)
+
+    # --- residuals ------------------------------------------------------------------
+    def _x0_true(self, theta: np.ndarray, x0e: np.ndarray):
+        """Segment initial true states (nseg, nx) and d lag0 / d tau (nseg, 2)."""
+        seg = self.seg
+        x0 = np.zeros((seg.n, self.nx))
+        x0[:, :6] = x0e
+        x0[:, model.State.E] += theta[model.THETA_INDEX["e_offset"]]
+        dlag = np.zeros((seg.n, 2))
+        if self.lag:
+            tau = theta[model.THETA_INDEX["tau_m"]]
+            vmin, vmax = theta[model.THETA_INDEX["v_min"]], theta[model.THETA_INDEX["v_max"]]
+            eps = 1e-6 * tau
+            for i, ex in enumerate(self.exps):
+                m = seg.exp == i
+                if not m.any():
+                    continue
+                ks = seg.k0[m]
+                x0[m, 6:8] = xp.lag_states(ex, tau, vmin, vmax)[ks]
+                if "tau_m" in self.free:
+                    hi = xp.lag_states(ex, tau + eps, vmin, vmax)[ks]
+                    lo = xp.lag_states(ex, tau - eps, vmin, vmax)[ks]
+                    dlag[m] = (hi - lo) / (2 * eps)
+        return x0, dlag
+
+    def model_outputs(self, theta: np.ndarray, x0e: np.ndarray, sens: bool):
+        x0, dlag = self._x0_true(theta, x0e)
+        xs, ss = simulate_batch(theta, x0, self.seg.u, self.seg.dt, lag=self.lag, sens=sens)
+        ym = xs[:, :, OUT_STATES].copy()
+        ym[:, :, xp.OUT_E] -= theta[model.THETA_INDEX["e_offset"]]
+        return ym, ss, dlag
+
+    def hover_res(self, theta: np.ndarray) -> np.ndarray:
+        """Measured minus model quasi-static Vs at each hover point, V (k,)."""
+        if self.hover.size == 0:
+            return np.zeros(0)
+        t = {k: theta[i] for i, k in enumerate(model.THETA_FIELDS)}
+        grav = t["g"] * (t["m_c"] * t["l_c"] - 2 * t["m_p"] * t["l_h"])
+        vs0 = -grav / (t["Kf"] * t["l_h"])  # eq. (7a)
+        vs, e, p = self.hover.T
+        return vs - vs0 * np.cos(e + t["e_offset"]) / np.cos(p)  # eq. (2b) at rest
+
+    def prior_res(self, z: np.ndarray) -> np.ndarray:
+        th = self.theta_of(z)
+        r = [self.w_hover * self.hover_res(th)]
+        if self.w_off:
+            r.append([self.w_off * (th[model.THETA_INDEX["e_offset"]] - self.off_ref)])
+        return np.concatenate(r)
+
+    def residuals(self, z, x0e, jac: bool):
+        th = self.theta_of(z)
+        ym, ss, dlag = self.model_outputs(th, x0e, jac)
+        r = (self.seg.y - ym) * self.w  # (nseg, M, 3)
+        rp = self.prior_res(z)
+        if not jac:
+            return r, rp
+        nx = self.nx
+        sy = ss[:, :, OUT_STATES, :]  # (nseg, M, 3, nx + N_THETA)
+        jx = -self.w[None, None, :, None] * sy[..., :6]
+        jt = sy[..., nx + self.idx].copy()
+        for j, k in enumerate(self.free):
+            if k == "e_offset":
+                jt[..., j] += sy[..., model.State.E]  # through the initial true elevation
+                jt[:, :, xp.OUT_E, j] -= 1.0  # the encoder reads e - e_offset
+            elif k == "tau_m":
+                jt[..., j] += np.einsum("smok,sk->smo", sy[..., 6:8], dlag)
+        jz = -self.w[None, None, :, None] * jt * self.dtheta_dz(z)
+        # priors: a handful of rows, central differences in z
+        jp = np.zeros((rp.size, self.nf))
+        for j in range(self.nf):
+            dz = np.zeros(self.nf)
+            dz[j] = 1e-6
+            jp[:, j] = (self.prior_res(z + dz) - self.prior_res(z - dz)) / 2e-6
+        ns, m = r.shape[0], r.shape[1] * 3
+        return (r.reshape(ns, m), rp, jx.reshape(ns, m, 6), jz.reshape(ns, m, self.nf), jp)
+
+
+def _cost(r, rp) -> float:
+    return 0.5 * (float(np.sum(r * r)) + float(np.sum(rp * rp)))
+
+
+def _normal(r, rp, jx, jz, jp):
+    A = np.einsum("sij,sik->sjk", jx, jx)
+    B = np.einsum("sij,sik->sjk", jx, jz)
+    C = np.einsum("sij,sik->jk", jz, jz) + jp.T @ jp
+    gx = np.einsum("sij,si->sj", jx, r)
+    gz = np.einsum("sij,si->j", jz, r) + jp.T @ rp
+    return A, B, C, gx, gz
+
+
+def _schur(A, B, C, lam_x=None, lam_z=None):
+    """Reduced matrix S = C - sum B' A^-1 B and the per-segment A^-1 B."""
+    if lam_x is not None:
+        A = A + lam_x
+        C = C + lam_z
+    ainv_b = np.linalg.solve(A, B)
+    S = C - np.einsum("sji,sjk->ik", B, ainv_b)
+    return S, ainv_b, A, C
+
+
+def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool]:
+    cfg = prob.cfg
+    r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
+    cost = _cost(r, rp)
+    lam = 1e-3
+    converged = False
+    it = 0
+    for it in range(1, cfg.max_iter + 1):
+        A, B, C, gx, gz = _normal(r, rp, jx, jz, jp)
+        dA = np.maximum(np.einsum("sii->si", A), 1e-12)
+        dC = np.maximum(np.diag(C), 1e-12)
+        while True:
+            lx = lam * dA[:, :, None] * np.eye(6)
+            S, ainv_b, Al, _ = _schur(A, B, C, lx, lam * np.diag(dC))
+            ainv_g = np.linalg.solve(Al, gx[..., None])[..., 0]
+            rhs = gz - np.einsum("sji,sj->i", B, ainv_g)
+            try:
+                dz = -np.linalg.solve(S, rhs)
+            except np.linalg.LinAlgError:
+                dz = -np.linalg.lstsq(S, rhs, rcond=None)[0]
+            dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
+            z_new = np.clip(z + dz, prob.zlo, prob.zhi)
+            x_new = x0e + dx
+            r2, rp2 = prob.residuals(z_new, x_new, False)
+            c2 = _cost(r2, rp2) if np.isfinite(r2).all() else math.inf
+            if c2 < cost:
+                lam = max(lam / 3.0, 1e-9)
+                break
+            lam *= 4.0
+            if lam > 1e8:
+                return z, x0e, it, True  # no descent direction left: a minimum
+        rel = (cost - c2) / max(cost, 1e-300)
+        z, x0e, cost = z_new, x_new, c2
+        say(f"  iteration {it:2d}: cost {cost:.6g}, lambda {lam:.1e}")
+        r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
+        if rel < cfg.ftol or np.max(np.abs(dz)) < 1e-10:
+            converged = True
+            break
+    return z, x0e, it, converged
+
+
+def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = None) -> Solution:
+    """Fit the free parameters of ``base`` to the experiments.
+
+    Raises ConfigError for an impossible request (unknown parameter, bounds,
+    no usable data) and SolverError when the fit produces non-finite values.
+    """
+    t_start = time.perf_counter()
+    cfg = cfg or FitConfig()
+    say = cfg.progress or (lambda s: None)
+    prob = _Problem(base, exps, cfg)
+    say(f"fitting {prob.nf} parameters {list(prob.free)} on {prob.seg.n} segments of "
+        f"{cfg.segment_s} s from {len(exps)} log(s), {prob.hover.shape[0]} hover points")
+    z = prob.z_of(prob.theta0)
+    x0e = prob.seg.x0_guess.copy()
+    iters, conv = 0, False
+    for stage in range(1 + max(cfg.reweight, 0)):
+        z, x0e, it, conv = _lm(prob, z, x0e, say)
+        iters += it
+        r, rp = prob.residuals(z, x0e, False)
+        if not (np.isfinite(r).all() and np.isfinite(z).all()):
+            raise SolverError("identification diverged (non-finite residuals)", status="nan")
+        if stage == max(cfg.reweight, 0):
+            break
+        # re-weight every channel by its residual scale (maximum likelihood for
+        # Gaussian errors of unknown, per-channel variance)
+        raw = r / prob.w
+        prob.w = 1.0 / np.maximum(np.sqrt(np.mean(raw.reshape(-1, 3) ** 2, axis=0)), SIGMA_FLOOR)
+        if prob.hover.size:
+            hr = prob.hover_res(prob.theta_of(z))
+            prob.w_hover = 1.0 / max(float(np.sqrt(np.mean(hr**2))), cfg.hover_sigma_min)
+        scales = ", ".join(f"{s:.3g}" for s in 1 / prob.w)
+        say(f"stage {stage + 1}: residual scales [{scales}] rad, "
+            f"hover {1 / prob.w_hover:.3g} V")
+    r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
+    A, B, C, _, _ = _normal(r, rp, jx, jz, jp)
+    S, _, _, _ = _schur(A, B, C)
+    th = prob.theta_of(z)
+    params = model.params_from_theta(th, base).with_(name=f"{base.name}-fit")
+    x0, _ = prob._x0_true(th, x0e)
+    return Solution(params=params, free=prob.free, z=z, dtheta_dz=prob.dtheta_dz(z), info_z=S,
+                    ssr=float(np.sum(r**2) + np.sum(rp**2)), n_res=int(r.size + rp.size),
+                    n_par=int(prob.nf + x0e.size), sigma=1.0 / prob.w,
+                    sigma_hover=1.0 / prob.w_hover, x0=x0,
+                    residuals=(r.reshape(r.shape[0], -1, 3) / prob.w), hover_points=prob.hover,
+                    hover_residuals=prob.hover_res(th),
+                    z_bounds=np.column_stack([prob.zlo, prob.zhi]), iterations=iters,
+                    converged=conv, seconds=time.perf_counter() - t_start, segments=prob.seg)
