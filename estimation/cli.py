@@ -15,15 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from hw.errors import ConfigError, HelilabError, LogFormatError, SolverError
-from hw.params import atomic_write_text
+from hw.files import atomic_write_text, save_figure
 
 #: R of the rig's IMU in flight (5, 5), order [p_dot, e_dot, lambda_dot, p, e]:
 #: ``heli-estimate noise`` on KSteinsland task_1 R_d_higher_lambdad.mat with a
@@ -38,18 +36,6 @@ R_RIG = np.array([
 #: Q per 2 ms step for the rig, from :func:`estimation.tuning.tune_q` on the
 #: first KSteinsland task_3 log (RMSE of p, p_dot, e, e_dot against the encoders).
 Q_RIG = np.diag([5.3e-7, 1.25e-5, 5.3e-7, 1.25e-5, 9.0e-8, 4.85e-5])
-
-
-def _atomic_savefig(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _figure(rows: int, cols: int = 1, height: float = 2.2):
@@ -92,7 +78,7 @@ def _cmd_noise(a: argparse.Namespace) -> int:
         axes[-1].set_xlabel("frequency (Hz)")
         axes[0].set_title(f"Welch PSD, {Path(a.log).name}")
         fig.tight_layout()
-        _atomic_savefig(fig, Path(a.plot))
+        save_figure(fig, Path(a.plot), dpi=110)
         plt.close(fig)
     if a.json:
         out = {"log": str(a.log), "layout": a.layout, "signals": list(Y_LOG_NAMES),
@@ -155,7 +141,7 @@ def _cmd_filter(a: argparse.Namespace) -> int:
         axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("t (s)")
         fig.tight_layout()
-        _atomic_savefig(fig, Path(a.plot))
+        save_figure(fig, Path(a.plot), dpi=110)
         plt.close(fig)
     if a.json:
         out = {"log": str(a.log), "layout": a.layout, "design": design.name,

@@ -17,13 +17,13 @@ import csv
 import io
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hw.errors import LogFormatError
+from hw.files import atomic_write_bytes
 
 DEFAULT_UNITS = {
     "p": "rad", "e": "rad", "lambda": "rad",
@@ -94,18 +94,6 @@ class Log:
         return np.column_stack([self[n] for n in names])
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save(log: Log, path: str | os.PathLike) -> None:
     """Write ``log`` as ``.npz`` or ``.csv`` (by suffix), atomically."""
     path = Path(path)
@@ -113,7 +101,7 @@ def save(log: Log, path: str | os.PathLike) -> None:
         buf = io.BytesIO()
         np.savez_compressed(buf, t=log.t, **{f"s_{k}": v for k, v in log.signals.items()},
                             _units=json.dumps(log.units), _meta=json.dumps(log.meta, default=str))
-        _atomic_bytes(path, buf.getvalue())
+        atomic_write_bytes(path, buf.getvalue())
     elif path.suffix == ".csv":
         names = list(log.signals)
         out = io.StringIO()
@@ -123,7 +111,7 @@ def save(log: Log, path: str | os.PathLike) -> None:
         w.writerow(["s"] + [log.units.get(n, "") for n in names])
         for i in range(log.n):
             w.writerow([repr(float(log.t[i]))] + [repr(float(log.signals[n][i])) for n in names])
-        _atomic_bytes(path, out.getvalue().encode())
+        atomic_write_bytes(path, out.getvalue().encode())
     else:
         raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")
 

@@ -9,13 +9,11 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from hw.params import atomic_write_text
+from hw.files import atomic_write_text, save_figure
 from mpc.compare import LQR, MPC, ScenarioResult
 from mpc.metrics import AGREE_REL, SOFT_MARGIN
 
@@ -122,18 +120,6 @@ def to_markdown(results: list[ScenarioResult], meta: dict) -> str:
     return "\n".join(lines)
 
 
-def _atomic_bytes(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def plot(result: ScenarioResult, path: Path, p_max: float) -> None:
     """PNG of one scenario: tracked outputs, pitch with its limit, motor commands."""
     import matplotlib
@@ -166,7 +152,7 @@ def plot(result: ScenarioResult, path: Path, p_max: float) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    _atomic_bytes(path, lambda tmp: fig.savefig(tmp, dpi=80, format="png"))
+    save_figure(fig, path, dpi=80)
     plt.close(fig)
 
 

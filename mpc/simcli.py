@@ -24,6 +24,7 @@ from hw import params as hparams
 from hw import references as R
 from hw import sim
 from hw.errors import ConfigError, HelilabError
+from hw.files import atomic_write_text, save_figure
 from mpc import baseline, metrics
 from mpc.controller import MpcController
 from mpc.design import MpcConfig
@@ -103,10 +104,8 @@ def plot(log: hlog.Log, path: Path, title: str) -> None:
         a.legend(loc="upper right", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -171,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         hlog.save(log, out / f"log.{args.format}")
         plot(log, out / "plot.png",
              f"{args.controller} on {plant.name} (design {design.name}): {args.scenario}")
-        hparams.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     except ConfigError as exc:
         print(f"heli-sim: error: {exc}", file=sys.stderr)
         return 2
