@@ -87,6 +87,7 @@ class FmuPlant:
         self._vr_d = [layout.VR_D + i for i in range(model.ND)]
         self._vr_ud = self._vr_u + self._vr_d
         self._vr_y = [layout.VR_Y + i for i in range(6)]
+        self._vr_imu = [layout.VR_IMU + i for i in range(len(layout.IMU_OUTPUTS))]
         self._vr_x = [layout.VR_X + i for i in range(self.nx)]
         self._vr_yx = self._vr_y + self._vr_x
         self.time = 0.0
@@ -154,6 +155,11 @@ class FmuPlant:
     def outputs(self) -> np.ndarray:
         """[p, p_dot, e_enc, e_dot, lambda, lambda_dot] (6,)."""
         return np.array(self._get(self._vr_y))
+
+    def imu(self) -> np.ndarray:
+        """The noise-free IMU outputs (6,): body rates rad/s, specific force m/s^2
+        (:data:`hw.imu.IMU_NAMES`), at the current state with the inputs of the last step."""
+        return np.array(self._get(self._vr_imu))
 
     def state(self) -> np.ndarray:
         """True state x (nx,)."""

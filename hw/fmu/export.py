@@ -2,8 +2,9 @@
 
 The equations come from :func:`hw.model.dynamics` only: CasADi generates
 ``heli_model.c`` (the RK4 step of :func:`hw.model.rk4_step`, the right-hand
-side, the outputs and the Jacobian of [xdot; y] with respect to [x; u; d]
-for the exact directional derivatives). A hand-written core
+side, the encoder outputs, the noise-free IMU of :func:`hw.imu.imu_function`
+and the Jacobian of [xdot; y] with respect to [x; u; d] for the exact
+directional derivatives, y = [encoder outputs; IMU]). A hand-written core
 (``heli_core.c``) and FMI wrapper (``fmi2_wrapper.c`` / ``fmi3_wrapper.c``)
 call them. The data the C side needs (value references, start values,
 parameter rules from :data:`hw.params.FIELD_INFO`) is written to
@@ -34,6 +35,7 @@ import numpy as np
 from hw import model
 from hw.errors import ConfigError, SolverError
 from hw.fmu import layout
+from hw.imu import imu_function
 from hw.native import c_compiler
 from hw.params import RigParams, resolve
 
@@ -81,20 +83,26 @@ class ExportResult:
 # --- CasADi functions ------------------------------------------------------------------
 
 def model_functions(motor_lag: bool) -> list[ca.Function]:
-    """The four generated functions: heli_rk4, heli_rhs, heli_out, heli_jac."""
+    """The five generated functions: heli_rk4, heli_rhs, heli_out, heli_imu, heli_jac."""
     nx = model.nx_of(motor_lag)
     rk4 = model.rk4_step(motor_lag, 1)
     rhs = model.dynamics(motor_lag)
+    imu = imu_function(motor_lag)
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", model.NU)
     th = ca.SX.sym("theta", model.N_THETA)
     d = ca.SX.sym("d", model.ND)
     y = output_expr(x, th)
     out = ca.Function("heli_out", [x, th], [y], ["x", "theta"], ["y"])
-    z = ca.vertcat(rhs(x, u, th, d), y)
-    jac = ca.densify(ca.jacobian(z, ca.vertcat(x, u, d)))
+    jac = ca.densify(ca.jacobian(_all_unknowns(motor_lag, x, u, th, d), ca.vertcat(x, u, d)))
     jf = ca.Function("heli_jac", [x, u, th, d], [jac], ["x", "u", "theta", "d"], ["J"])
-    return [rk4, rhs, out, jf]
+    return [rk4, rhs, out, imu, jf]
+
+
+def _all_unknowns(motor_lag: bool, x, u, th, d):
+    """[xdot; y], y = [encoder outputs; IMU] in layout.Out order: the Jacobian's rows."""
+    return ca.vertcat(model.dynamics(motor_lag)(x, u, th, d), output_expr(x, th),
+                      imu_function(motor_lag)(x, u, th, d))
 
 
 def output_expr(x, th):
@@ -105,13 +113,13 @@ def output_expr(x, th):
 
 
 def jacobian_pattern(motor_lag: bool) -> np.ndarray:
-    """Structural non-zeros of d[xdot; y]/d[x; u; d], bool (nx + 6, nx + 5)."""
+    """Structural non-zeros of d[xdot; y]/d[x; u; d], bool (nx + N_OUT, nx + 5)."""
     nx = model.nx_of(motor_lag)
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", model.NU)
     th = ca.SX.sym("theta", model.N_THETA)
     d = ca.SX.sym("d", model.ND)
-    z = ca.vertcat(model.dynamics(motor_lag)(x, u, th, d), output_expr(x, th))
+    z = _all_unknowns(motor_lag, x, u, th, d)
     sp = ca.jacobian(z, ca.vertcat(x, u, d)).sparsity()
     return np.array(ca.DM(sp, 1).full(), dtype=bool)
 
@@ -160,12 +168,15 @@ def config_header(params: RigParams, guid: str) -> str:
         f'#define HELI_MODEL_ID "{layout.MODEL_IDENTIFIER}"',
         f"#define HELI_LAG {int(lag)}",
         f"#define HELI_NX {nx}", f"#define HELI_NTHETA {model.N_THETA}",
-        f"#define HELI_NU {model.NU}", f"#define HELI_ND {model.ND}", "#define HELI_NY 6",
+        f"#define HELI_NU {model.NU}", f"#define HELI_ND {model.ND}",
+        f"#define HELI_NY {layout.N_OUT}", f"#define HELI_NY_ENC {len(layout.OUTPUTS)}",
+        f"#define HELI_NY_IMU {len(layout.IMU_OUTPUTS)}",
         "#define HELI_NV (HELI_NX + HELI_NU + HELI_ND)", "#define HELI_NZ (HELI_NX + HELI_NY)",
         f"#define HELI_SZ_ARG {max(sz['arg'], 5)}", f"#define HELI_SZ_RES {max(sz['res'], 1)}",
         f"#define HELI_SZ_IW {max(sz['iw'], 1)}", f"#define HELI_SZ_W {max(sz['w'], 1)}",
         f"#define HELI_VR_Y {layout.VR_Y}", f"#define HELI_VR_U {layout.VR_U}",
-        f"#define HELI_VR_D {layout.VR_D}", f"#define HELI_VR_THETA {layout.VR_THETA}",
+        f"#define HELI_VR_D {layout.VR_D}", f"#define HELI_VR_IMU {layout.VR_IMU}",
+        f"#define HELI_VR_THETA {layout.VR_THETA}",
         f"#define HELI_VR_HMAX {layout.VR_HMAX}", f"#define HELI_VR_X {layout.VR_X}",
         f"#define HELI_VR_DX {layout.VR_DX}", f"#define HELI_VR_TIME {layout.VR_TIME}",
         f"#define HELI_H_MAX_START {_c_double(layout.H_MAX_DEFAULT)}",
@@ -215,7 +226,7 @@ def dependency_vrs(params: RigParams) -> tuple[list, list]:
     def deps(row):
         return [cols[j] for j in np.flatnonzero(pat[row])]
 
-    outputs = [(layout.VR_Y + i, deps(nx + i)) for i in range(6)]
+    outputs = [(vr, deps(nx + i)) for i, vr in enumerate(layout.OUTPUT_VRS)]
     derivs = [(layout.VR_DX + i, deps(i)) for i in range(nx)]
     return outputs, derivs
 

@@ -130,6 +130,9 @@ const double *heli_outputs(HeliModel *m) {
         m->arg[1] = m->s.theta;
         m->res[0] = m->y;
         heli_out(m->arg, m->res, m->iw, m->w, 0);
+        /* heli_imu = hw.imu.imu_function: the IMU of the Python simulator, read at the
+         * current state with the inputs held now (its accelerations need xdot) */
+        call4(m, heli_imu, m->s.x, m->s.u, m->s.theta, m->s.d, NULL, m->y + HELI_NY_ENC);
         m->y_ok = 1;
     }
     return m->y;
@@ -154,8 +157,12 @@ static int in_range(unsigned int vr, unsigned int base, unsigned int n) {
 }
 
 int heli_vr_kind(unsigned int vr, int *index) {
-    if (in_range(vr, HELI_VR_Y, HELI_NY)) {
+    if (in_range(vr, HELI_VR_Y, HELI_NY_ENC)) {
         *index = (int)(vr - HELI_VR_Y);
+        return HELI_KIND_OUTPUT;
+    }
+    if (in_range(vr, HELI_VR_IMU, HELI_NY_IMU)) {
+        *index = HELI_NY_ENC + (int)(vr - HELI_VR_IMU);
         return HELI_KIND_OUTPUT;
     }
     if (in_range(vr, HELI_VR_U, HELI_NU)) {

@@ -68,7 +68,9 @@ int heli_check_params(const HeliModel *m, char *why, size_t n);
 #define HELI_MAX_SUBSTEPS 1e7
 int heli_step(HeliModel *m, double h);
 
-/* Outputs y = [p, p_dot, e - e_offset, e_dot, lambda, lambda_dot]. */
+/* Outputs y = [p, p_dot, e - e_offset, e_dot, lambda, lambda_dot, gx, gy, gz, ax, ay,
+ * az]: the encoder angles and rates, then the noise-free IMU (body rates rad/s,
+ * specific force m/s^2), which depends on the inputs through xdot. */
 const double *heli_outputs(HeliModel *m);
 
 /* State derivative at the current state, inputs and parameters. */
@@ -80,7 +82,8 @@ const double *heli_jacobian(HeliModel *m);
 /* Mark cached outputs/derivatives stale after a change of x, u, d or theta. */
 void heli_touch(HeliModel *m);
 
-/* Value-reference lookup: kind (HELI_KIND_*) and index, or kind -1. */
+/* Value-reference lookup: kind (HELI_KIND_*) and index, or kind -1. An output's
+ * index is its row in y (the IMU's value references map to HELI_NY_ENC + i). */
 int heli_vr_kind(unsigned int vr, int *index);
 
 /* Read / write a real variable by value reference. heli_set_real checks

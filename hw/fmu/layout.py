@@ -8,6 +8,8 @@ Value references::
     0-5      outputs   p, p_dot, e, e_dot, lambda, lambda_dot  (e = e_true - e_offset)
     10-11    inputs    Vf, Vb  (commanded; clamped to [v_min, v_max] inside the model)
     20-22    inputs    tau_p, tau_e, tau_lambda  (disturbance torques, N m)
+    30-35    outputs   imu_gx, imu_gy, imu_gz, imu_ax, imu_ay, imu_az  (noise-free IMU,
+                       hw.imu.imu_function: body rates rad/s, specific force m/s^2)
     100-120  parameters, every RigParams field in hw.model.THETA_FIELDS order
     199      parameter h_max, the largest RK4 sub-step inside doStep
     200-207  states x_p ... x_lambda_dot (, x_vf, x_vb): true angles and rates
@@ -21,6 +23,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from hw import model
+from hw.imu import IMU_NAMES, IMU_UNITS
 from hw.params import FIELD_INFO
 
 MODEL_IDENTIFIER = "heli"
@@ -28,6 +31,7 @@ MODEL_IDENTIFIER = "heli"
 VR_Y = 0
 VR_U = 10
 VR_D = 20
+VR_IMU = 30
 VR_THETA = 100
 VR_HMAX = 199
 VR_X = 200
@@ -39,7 +43,7 @@ H_MAX_DEFAULT = 0.002
 
 
 class Out(IntEnum):
-    """Index of each output (value reference VR_Y + index)."""
+    """Index of each output in the FMU's output vector (value reference OUTPUT_VRS[index])."""
 
     P = 0
     P_DOT = 1
@@ -47,6 +51,12 @@ class Out(IntEnum):
     E_DOT = 3
     LAMBDA = 4
     LAMBDA_DOT = 5
+    IMU_GX = 6  # body rates (inverse of eq. 22), rad/s
+    IMU_GY = 7
+    IMU_GZ = 8
+    IMU_AX = 9  # specific force (eq. 24 plus the head's acceleration), m/s^2
+    IMU_AY = 10
+    IMU_AZ = 11
 
 
 OUTPUTS = (
@@ -57,6 +67,17 @@ OUTPUTS = (
     ("lambda", "rad", "travel angle"),
     ("lambda_dot", "rad/s", "travel rate"),
 )
+IMU_MEANING = ("body angular rate about x (along the arm)", "body angular rate about y",
+               "body angular rate about z (down at hover)",
+               "specific force along body x (along the arm)", "specific force along body y",
+               "specific force along body z (down at hover)")
+#: The IMU outputs: hw.imu's names and units, noise- and bias-free.
+IMU_OUTPUTS = tuple((nm, unit, f"noise-free IMU: {m}")
+                    for nm, unit, m in zip(IMU_NAMES, IMU_UNITS, IMU_MEANING, strict=True))
+#: Value reference of each output, in Out order: encoder outputs, then the IMU.
+OUTPUT_VRS = (tuple(VR_Y + i for i in range(len(OUTPUTS)))
+              + tuple(VR_IMU + i for i in range(len(IMU_OUTPUTS))))
+N_OUT = len(OUTPUT_VRS)
 INPUTS = (
     ("Vf", "V", "commanded front motor voltage (clamped to [v_min, v_max])"),
     ("Vb", "V", "commanded back motor voltage (clamped to [v_min, v_max])"),
@@ -96,6 +117,9 @@ def variables(theta_start, x_start, h_max: float = H_MAX_DEFAULT) -> list[Variab
     out: list[Variable] = []
     for i, (nm, unit, desc) in enumerate(OUTPUTS):
         out.append(Variable(nm, VR_Y + i, "output", "continuous", unit, desc,
+                            initial="calculated"))
+    for i, (nm, unit, desc) in enumerate(IMU_OUTPUTS):
+        out.append(Variable(nm, VR_IMU + i, "output", "continuous", unit, desc,
                             initial="calculated"))
     for i, (nm, unit, desc) in enumerate(INPUTS):
         out.append(Variable(nm, VR_U + i, "input", "continuous", unit, desc, start=0.0))
