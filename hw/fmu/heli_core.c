@@ -21,6 +21,7 @@ void heli_init(HeliModel *m) {
 
 void heli_touch(HeliModel *m) {
     m->y_ok = 0;
+    m->imu_ok = 0;
     m->xdot_ok = 0;
 }
 
@@ -124,18 +125,37 @@ int heli_step(HeliModel *m, double h) {
     return 0;
 }
 
-const double *heli_outputs(HeliModel *m) {
+/* The two blocks of y are evaluated separately, on demand: a host that reads only
+ * the encoder outputs does not pay for the IMU's right-hand side. */
+static void encoder_outputs(HeliModel *m) {
     if (!m->y_ok) {
         m->arg[0] = m->s.x;
         m->arg[1] = m->s.theta;
         m->res[0] = m->y;
         heli_out(m->arg, m->res, m->iw, m->w, 0);
+        m->y_ok = 1;
+    }
+}
+
+static void imu_outputs(HeliModel *m) {
+    if (!m->imu_ok) {
         /* heli_imu = hw.imu.imu_function: the IMU of the Python simulator, read at the
          * current state with the inputs held now (its accelerations need xdot) */
         call4(m, heli_imu, m->s.x, m->s.u, m->s.theta, m->s.d, NULL, m->y + HELI_NY_ENC);
-        m->y_ok = 1;
+        m->imu_ok = 1;
     }
+}
+
+const double *heli_outputs(HeliModel *m) {
+    encoder_outputs(m);
+    imu_outputs(m);
     return m->y;
+}
+
+double heli_output(HeliModel *m, int i) {
+    if (i < HELI_NY_ENC) encoder_outputs(m);
+    else imu_outputs(m);
+    return m->y[i];
 }
 
 const double *heli_derivatives(HeliModel *m) {
@@ -196,7 +216,7 @@ int heli_vr_kind(unsigned int vr, int *index) {
 int heli_get_real(HeliModel *m, unsigned int vr, double *value) {
     int i;
     switch (heli_vr_kind(vr, &i)) {
-    case HELI_KIND_OUTPUT: *value = heli_outputs(m)[i]; return 0;
+    case HELI_KIND_OUTPUT: *value = heli_output(m, i); return 0;
     case HELI_KIND_INPUT: *value = m->s.u[i]; return 0;
     case HELI_KIND_DIST: *value = m->s.d[i]; return 0;
     case HELI_KIND_PARAM: *value = m->s.theta[i]; return 0;

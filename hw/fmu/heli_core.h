@@ -36,9 +36,10 @@ typedef struct {
 
 typedef struct {
     HeliData s;
-    double y[HELI_NY];    /* outputs, valid when y_ok */
+    double y[HELI_NY];    /* outputs: encoder block valid when y_ok, IMU block when imu_ok */
     double xdot[HELI_NX]; /* derivatives, valid when xdot_ok */
     int y_ok;
+    int imu_ok;
     int xdot_ok;
     /* work space of the generated functions: one per instance, so instances
      * never share memory */
@@ -72,6 +73,9 @@ int heli_step(HeliModel *m, double h);
  * az]: the encoder angles and rates, then the noise-free IMU (body rates rad/s,
  * specific force m/s^2), which depends on the inputs through xdot. */
 const double *heli_outputs(HeliModel *m);
+
+/* Output i of y alone (only its block is evaluated). */
+double heli_output(HeliModel *m, int i);
 
 /* State derivative at the current state, inputs and parameters. */
 const double *heli_derivatives(HeliModel *m);

@@ -213,3 +213,62 @@ def test_cs_imu_derivative_with_respect_to_the_inputs(heli_fmu):
         fmu.terminate()
         fmu.freeInstance()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _casadi_imu_jacobian(lag, p, x, u, d):
+    nx = x.size
+    xs, us, ds = ca.SX.sym("x", nx), ca.SX.sym("u", 2), ca.SX.sym("d", 3)
+    y = imu_function(lag)(xs, us, model.theta_of(p), ds)
+    return ca.Function("j", [xs, us, ds], [ca.jacobian(y, ca.vertcat(xs, us, ds))])(
+        x, u, d).full()
+
+
+@pytest.mark.parametrize("which, lag", [("fmu3", False), ("lag_fmu3", True)])
+def test_fmi3_directional_and_adjoint_derivatives_of_the_imu(which, lag, request, lag_params,
+                                                             tmp_path):
+    from fmpy.fmi3 import FMU3Model
+
+    path, p = _case(request, which, lag, lag_params)
+    nx = model.nx_of(lag)
+    md = read_model_description(str(path))
+    extract(str(path), tmp_path)
+    fmu = FMU3Model(guid=md.guid, unzipDirectory=str(tmp_path), modelIdentifier="heli",
+                    instanceName="me3")
+    fmu.instantiate()
+    try:
+        fmu.enterInitializationMode(startTime=0.0)
+        fmu.exitInitializationMode()
+        fmu.updateDiscreteStates()
+        fmu.enterContinuousTimeMode()
+        x = np.array([0.2, -0.3, 0.1, 0.4, 0.5, -0.2, 3.0, 4.0])[:nx]
+        u, d = np.array([2.5, 3.5]), np.array([0.01, -0.02, 0.03])
+        fmu.setContinuousStates((c_double * nx)(*x), nx)
+        knowns = ([layout.VR_X + i for i in range(nx)] + [layout.VR_U, layout.VR_U + 1]
+                  + [layout.VR_D + i for i in range(3)])
+        fmu.setFloat64(knowns[nx:], [*u, *d])
+        fwd = np.column_stack([fmu.getDirectionalDerivative(VR_IMU, knowns, list(e))
+                               for e in np.eye(len(knowns))])
+        adj = np.vstack([fmu.getAdjointDerivative(VR_IMU, knowns, list(e), len(knowns))
+                         for e in np.eye(6)])
+    finally:
+        fmu.terminate()
+        fmu.freeInstance()
+    Jca = _casadi_imu_jacobian(lag, p, x, u, d)
+    np.testing.assert_allclose(fwd, Jca, rtol=1e-12, atol=1e-12)  # rounding of one expression
+    np.testing.assert_array_equal(adj, fwd)  # the same Jacobian entries, read transposed
+    assert np.count_nonzero(fwd) > 20  # a real block, not all zeros
+
+
+@pytest.mark.parametrize("which, lag", CASES)
+def test_model_structure_lists_the_imu_feedthrough(which, lag, request, lag_params):
+    """Dependencies from the Jacobian's pattern: without the motor lag the accelerometer
+    feels Vf, Vb at once (direct feedthrough); with it, through the lag states only."""
+    path, _ = _case(request, which, lag, lag_params)
+    deps = {o.variable.name: {v.name for v in o.dependencies}
+            for o in read_model_description(str(path)).outputs}
+    assert set(IMU_NAMES) <= set(deps)
+    for nm in ("imu_ay", "imu_az"):
+        assert ({"Vf", "Vb"} <= deps[nm]) != lag
+        assert ({"x_vf", "x_vb"} <= deps[nm]) == lag
+        assert {"tau_e", "tau_lambda", "x_p", "x_e"} <= deps[nm]
+    assert deps["imu_gx"] == {"x_p_dot", "x_e", "x_lambda_dot"}  # gx = p_dot - lambda_dot sin e
