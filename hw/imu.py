@@ -183,6 +183,35 @@ def imu_function(motor_lag: bool = False) -> ca.Function:
     return ca.Function("heli_imu", [x, u, th, d], [y], ["x", "u", "theta", "d"], ["imu"])
 
 
+def noise_free(params: RigParams, xs: np.ndarray, u: np.ndarray,
+               d: np.ndarray | None = None) -> np.ndarray:
+    """The noise- and bias-free readings (N, 6) along a trajectory.
+
+    Row k: :func:`body_rates` and :func:`specific_force` at state xs[k]
+    (N, nx) with the commanded inputs u[k] (N, 2) V and torques d[k] (N, 3)
+    N m (None: zero) held, xdot from :func:`hw.model.dynamics`. What the
+    FMU's IMU outputs read at the same points (:mod:`hw.fmu`).
+    """
+    xs = np.atleast_2d(np.asarray(xs, float))
+    u = np.atleast_2d(np.asarray(u, float))
+    n = xs.shape[0]
+    d = np.zeros((n, model.ND)) if d is None else np.atleast_2d(np.asarray(d, float))
+    if u.shape != (n, model.NU) or d.shape != (n, model.ND):
+        raise ConfigError(f"noise_free: u must be ({n}, 2) and d ({n}, 3), got {u.shape} "
+                          f"and {d.shape}")
+    lag = model.has_lag(params)
+    if xs.shape[1] != model.nx_of(lag):
+        raise ConfigError(f"noise_free: states must have {model.nx_of(lag)} columns for "
+                          f"{params.name}, got {xs.shape[1]}")
+    xdot = model.dynamics(lag).map(n)(xs.T, u.T, model.theta_of(params), d.T).full().T
+    out = np.empty((n, 6))
+    for k in range(n):
+        x = xs[k]
+        out[k, :3] = body_rates(x[0], x[2], x[[1, 3, 5]])
+        out[k, 3:] = specific_force(x, xdot[k], params.l_h, params.g)
+    return out
+
+
 class Imu:
     """Simulated IMU on the head of the rig (see the module docstring).
 

@@ -8,7 +8,9 @@ on the same inputs and parameters:
   held over each step by the FMU);
 * Model Exchange through fmpy's low-level calls with a fixed-step RK4
   (four ``getDerivatives`` per step, inputs held), the integrator the
-  Python simulator uses, so the two agree to rounding.
+  Python simulator uses, so the two agree to rounding;
+* the noise-free IMU outputs after each Co-Simulation step against
+  :func:`hw.imu.noise_free` on the Python simulator's trajectory.
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ import numpy as np
 from hw import model, sim
 from hw.errors import ConfigError
 from hw.fmu import layout
+from hw.imu import IMU_NAMES, noise_free
 
-#: The deviation a check accepts between FMU and Python simulator (rad, rad/s, V).
+#: The deviation a check accepts between FMU and Python simulator (rad, rad/s, V, m/s^2).
 TOLERANCE = 1e-8
 
 
@@ -42,6 +45,7 @@ class CheckReport:
     max_dev_cs: float
     max_dev_me: float
     n_steps: int
+    max_dev_imu: float = float("nan")  # max |y_imu_fmu - hw.imu.noise_free| (rad/s, m/s^2)
 
     @property
     def ok(self) -> bool:
@@ -52,6 +56,7 @@ class CheckReport:
                 "ok": self.ok, "problems": list(self.problems),
                 "n_exported_symbols": len(self.exported_symbols),
                 "max_dev_cs": self.max_dev_cs, "max_dev_me": self.max_dev_me,
+                "max_dev_imu": self.max_dev_imu,
                 "n_steps": self.n_steps, "tolerance": TOLERANCE}
 
 
@@ -166,6 +171,19 @@ def simulate_me_rk4(path: Path, x0: np.ndarray, u: np.ndarray, dt: float) -> np.
     return xs
 
 
+def simulate_imu_cs(path: Path, x0: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """IMU outputs (N, 6) after each Co-Simulation step (inputs u[k] held over step k)."""
+    from hw.fmuplant import FmuPlant
+
+    out = np.empty((u.shape[0], 6))
+    with FmuPlant(path) as plant:
+        plant.start(x0)
+        for k in range(u.shape[0]):
+            plant.step(u[k], h=dt)
+            out[k] = plant.imu()
+    return out
+
+
 def check_fmu(path: str | os.PathLike, duration: float = 2.0, seed: int = 0) -> CheckReport:
     """Validate ``path`` and compare it with the Python simulator.
 
@@ -230,7 +248,18 @@ def check_fmu(path: str | os.PathLike, duration: float = 2.0, seed: int = 0) -> 
         dev_me = float(np.max(np.abs(simulate_me_rk4(path, x0, u, dt) - ref)))
     except Exception as exc:
         problems.append(f"Model Exchange run failed: {exc}")
-    for kind, dev in (("Co-Simulation", dev_cs), ("Model Exchange", dev_me)):
+    dev_imu = float("nan")
+    if not set(IMU_NAMES) <= names:
+        problems.append(f"no IMU outputs {IMU_NAMES} (exported before they existed?)")
+    else:
+        try:
+            got = simulate_imu_cs(path, x0, u, dt)
+            dev_imu = float(np.max(np.abs(got - noise_free(params, ref[1:], u))))
+        except Exception as exc:
+            problems.append(f"IMU outputs run failed: {exc}")
+    for kind, dev in (("Co-Simulation", dev_cs), ("Model Exchange", dev_me),
+                      ("IMU output", dev_imu)):
         if np.isfinite(dev) and dev > TOLERANCE:
             problems.append(f"{kind} deviates from hw.sim by {dev:.3g} > {TOLERANCE}")
-    return CheckReport(path, fmi, nx, tuple(problems), tuple(syms), dev_cs, dev_me, n)
+    return CheckReport(path, fmi, nx, tuple(problems), tuple(syms), dev_cs, dev_me, n,
+                       dev_imu)

@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  Co-Simulation  max |x - x_sim| = {rep.max_dev_cs:.3g} over "
                   f"{rep.n_steps} steps (tolerance {TOLERANCE})")
             print(f"  Model Exchange max |x - x_sim| = {rep.max_dev_me:.3g} (RK4, same step)")
+            print(f"  IMU outputs    max |y - hw.imu| = {rep.max_dev_imu:.3g} (after each "
+                  "Co-Simulation step)")
             for p in rep.problems:
                 print(f"  problem: {p}")
             print("  ok" if rep.ok else f"  {len(rep.problems)} problem(s)")

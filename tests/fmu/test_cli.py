@@ -20,6 +20,7 @@ def test_export_and_check_in_process(tmp_path, capsys):
     assert main(["check", str(out), "--json", "--duration", "0.5"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["ok"] and rep["max_dev_cs"] <= 1e-8 and rep["max_dev_me"] <= 1e-8
+    assert rep["max_dev_imu"] <= 1e-8
 
 
 def test_bad_input_exit_2(tmp_path, capsys):
@@ -36,3 +37,4 @@ def test_check_subprocess(heli_fmu):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "Co-Simulation  max |x - x_sim|" in proc.stdout and proc.stdout.strip().endswith("ok")
+    assert "IMU outputs    max |y - hw.imu|" in proc.stdout

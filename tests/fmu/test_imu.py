@@ -12,8 +12,15 @@ from fmpy import extract, read_model_description
 
 from hw import fmuplant, model, params, sim
 from hw.fmu import export_fmu, layout
-from hw.fmu.check import check_inputs
-from hw.imu import IMU_NAMES, IMU_UNITS, body_rates, imu_function, specific_force
+from hw.fmu.check import check_fmu, check_inputs
+from hw.imu import (
+    IMU_NAMES,
+    IMU_UNITS,
+    body_rates,
+    imu_function,
+    noise_free,
+    specific_force,
+)
 
 from .conftest import open_fmu
 
@@ -79,6 +86,7 @@ def test_cs_imu_outputs_match_hw_imu(which, lag, request, lag_params):
             got[k] = plant.imu()
     ref = imu_reference(p, xs[1:], u, d)
     np.testing.assert_allclose(got, ref, rtol=0, atol=TOL)
+    np.testing.assert_array_equal(noise_free(p, xs[1:], u, d), ref)  # the public helper
     # a real motion: gyro and the non-gravity part of the accelerometer both move
     assert np.all(np.ptp(ref, axis=0) > 0.1)  # every axis moves (measured ptp >= 0.15)
 
@@ -272,3 +280,26 @@ def test_model_structure_lists_the_imu_feedthrough(which, lag, request, lag_para
         assert ({"x_vf", "x_vb"} <= deps[nm]) == lag
         assert {"tau_e", "tau_lambda", "x_p", "x_e"} <= deps[nm]
     assert deps["imu_gx"] == {"x_p_dot", "x_e", "x_lambda_dot"}  # gx = p_dot - lambda_dot sin e
+
+
+@pytest.mark.parametrize("which", ["heli_fmu", "lag_fmu3"])
+def test_check_compares_the_imu_outputs(which, request):
+    rep = check_fmu(request.getfixturevalue(which), duration=1.0)
+    assert rep.ok, rep.problems
+    assert rep.max_dev_imu <= 1e-8  # check.TOLERANCE; measured at rounding level
+
+
+def test_check_reports_an_fmu_without_imu_outputs(heli_fmu, tmp_path):
+    """An FMU whose description lacks the IMU outputs is a problem, not a crash."""
+    import zipfile
+
+    old = tmp_path / "old.fmu"
+    with zipfile.ZipFile(heli_fmu) as src, zipfile.ZipFile(old, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'name="imu_gx"', b'name="gyro_x"')
+            dst.writestr(item, data)
+    rep = check_fmu(old, duration=0.2)
+    assert any("no IMU outputs" in p for p in rep.problems)
+    assert np.isnan(rep.max_dev_imu)
