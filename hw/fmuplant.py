@@ -89,6 +89,7 @@ class FmuPlant:
         self._vr_y = [layout.VR_Y + i for i in range(6)]
         self._vr_imu = [layout.VR_IMU + i for i in range(len(layout.IMU_OUTPUTS))]
         self._vr_x = [layout.VR_X + i for i in range(self.nx)]
+        self._vr_dx = [layout.VR_DX + i for i in range(self.nx)]
         self._vr_yx = self._vr_y + self._vr_x
         self.time = 0.0
         self._started = False
@@ -165,6 +166,15 @@ class FmuPlant:
         """True state x (nx,)."""
         return np.array(self._get(self._vr_x))
 
+    def derivatives(self, u: np.ndarray, d: np.ndarray | None = None) -> np.ndarray:
+        """der(x) (nx,) at the current state with inputs u (and torques d) set now."""
+        vals = [float(u[0]), float(u[1])]
+        if d is None:
+            self._set(self._vr_u, vals)
+        else:
+            self._set(self._vr_ud, vals + [float(v) for v in d])
+        return np.array(self._get(self._vr_dx))
+
     def outputs_and_state(self) -> tuple[np.ndarray, np.ndarray]:
         v = np.array(self._get(self._vr_yx))
         return v[:6], v[6:]
@@ -231,8 +241,10 @@ class _FmuStepper:
     def sensed(self) -> np.ndarray:
         return self._y
 
-    def xdot(self, u, d):
-        return None  # Co-Simulation gives no derivatives
+    def xdot(self, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The FMU's own der(x) at the current state with u, d (what a simulated IMU
+        needs): the inputs are set now, as the next step sets them anyway."""
+        return self.plant.derivatives(u, d)
 
     def step(self, u: np.ndarray, d: np.ndarray) -> None:
         try:
@@ -244,19 +256,22 @@ class _FmuStepper:
 
 
 def run(fmu: str | os.PathLike, controller: _sim.Controller, cfg: _sim.RunConfig,
-        params: RigParams | None = None, estimator: _sim.Estimator | None = None) -> Log:
-    """Closed loop of ``controller`` (and ``estimator``) on the FMU as the plant.
+        params: RigParams | None = None, estimator: _sim.Estimator | None = None,
+        imu: _sim.ImuSensor | None = None) -> Log:
+    """Closed loop of ``controller`` (and ``estimator``, ``imu``) on the FMU as the plant.
 
     The loop of :func:`hw.sim.run_loop`: same protocol, sensor model, rates,
     initial state and Log layout as :func:`hw.sim.run`, with the command held
-    over each ``doStep``.
+    over each ``doStep``. A simulated ``imu`` (e.g. :class:`hw.imu.Imu`) reads
+    the FMU's state and its der(x).
     """
     with FmuPlant(fmu, params) as plant:
         if model.nx_of(model.has_lag(plant.params)) != plant.nx:
             raise ConfigError(f"{fmu}: FMU has {plant.nx} states but the parameters ask for "
                               f"{model.nx_of(model.has_lag(plant.params))} (the motor-lag "
                               "structure is fixed at export)")
-        log = _sim.run_loop(_FmuStepper(plant, fmu), plant.params, controller, cfg, estimator)
+        log = _sim.run_loop(_FmuStepper(plant, fmu), plant.params, controller, cfg, estimator,
+                            imu)
     log.meta["source"] = f"fmu:{fmu}:{cfg.name}"
     log.meta["plant"] = "fmu"
     return log

@@ -38,6 +38,28 @@ def test_lqri_on_lagged_fmu_with_disturbance(lag_fmu, lag_params):
     np.testing.assert_allclose(on_fmu["x_e"], on_sim["x_e"], rtol=0, atol=1e-9)  # rounding
 
 
+def test_kalman_with_imu_on_fmu_equals_python_simulator(heli_fmu):
+    """The in-loop filter fed by the simulated IMU: the FMU's der(x) drives the sensor."""
+    from estimation.factory import make_estimator
+
+    p = params.preset("report_2019")
+    cfg = sim.RunConfig(duration=3.0, references=References(p=step(0.2, 0.5)),
+                        e0=-p.e_offset, seed=4)
+    logs = []
+    for runner in (lambda e, i: fmuplant.run(heli_fmu, LQRI(p), cfg, estimator=e, imu=i),
+                   lambda e, i: sim.run(p, LQRI(p), cfg, estimator=e, imu=i)):
+        est, imu = make_estimator("kalman", p, seed=1)
+        logs.append(runner(est, imu))
+    on_fmu, on_sim = logs
+    # same plant code, same noise draws: rounding-level agreement through filter and loop
+    for key in ("x_p", "x_e", "p_hat", "imu_gx", "imu_ax", "imu_az"):
+        ok = np.isfinite(on_sim[key])
+        assert ok.sum() > 1000, key  # the IMU did deliver (78 % of the ticks)
+        np.testing.assert_array_equal(np.isfinite(on_fmu[key]), ok)
+        np.testing.assert_allclose(on_fmu[key][ok], on_sim[key][ok], rtol=0, atol=1e-9,
+                                   err_msg=key)
+
+
 def test_state_count_mismatch_is_a_clear_error(heli_fmu, lag_params):
     cfg = sim.RunConfig(duration=0.1)
     with pytest.raises(ConfigError, match="motor-lag structure is fixed at export"):
