@@ -194,7 +194,7 @@ def lag_states(ex: Experiment, tau: float, v_min: float, v_max: float) -> np.nda
 
 
 def hover_points(ex: Experiment, params, *, window_s: float = 0.5,
-                 e_range: float = 0.02, p_max: float = 0.05) -> np.ndarray:
+                 e_range: float = 0.02, p_max: float = 0.35) -> np.ndarray:
     """Quasi-static flight windows: rows [mean Vs, mean e_enc, mean p], shape (k, 3).
 
     A window qualifies when it is usable, its elevation moves less than

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,8 +36,10 @@ DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
                                  "d_p", "d_e", "d_lambda")
 #: Parameters the fit can free (the others are geometry, masses and the clamp).
 FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda")
-#: Fitted on a linear scale (may be zero or negative); all others in log space.
-LINEAR = frozenset({"e_offset", "k_pitch"})
+#: Fitted on a linear scale (may be zero or negative: offsets, the restoring
+#: torque, and damping/friction terms whose absence is a physical answer);
+#: all others (Kf, inertias, lag) are positive and fitted in log space.
+LINEAR = frozenset({"e_offset", "k_pitch", "d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda"})
 #: Starting values for terms a preset leaves at zero (log space cannot start at 0).
 START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0,
          "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
@@ -50,9 +52,9 @@ def default_bounds(base: RigParams) -> dict[str, tuple[float, float]]:
     jp, je, jl = point_mass_inertias(base.l_c, base.l_h, base.l_p, base.m_p, base.m_c)
     return {"Kf": (0.01, 2.0), "J_p": (0.1 * jp, 10 * jp), "J_e": (0.1 * je, 10 * je),
             "J_lambda": (0.1 * jl, 10 * jl), "e_offset": (-1.4, 1.4),
-            "d_p": (1e-6, 10.0), "d_e": (1e-6, 10.0), "d_lambda": (1e-6, 10.0),
+            "d_p": (0.0, 10.0), "d_e": (0.0, 10.0), "d_lambda": (0.0, 10.0),
             "tau_m": (0.002, 1.0), "k_pitch": (-2.0, 2.0),
-            "c_p": (1e-6, 2.0), "c_e": (1e-6, 2.0), "c_lambda": (1e-6, 2.0)}
+            "c_p": (0.0, 2.0), "c_e": (0.0, 2.0), "c_lambda": (0.0, 2.0)}
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,7 @@ class FitConfig:
     hover_sigma_min: float = 0.05
     offset_ref: tuple[float, float] | None = None
     reweight: int = 2
+    warm_segments: tuple[float, ...] = (0.5,)
     progress: Callable[[str], None] | None = field(default=None, compare=False)
 
 
@@ -128,10 +131,8 @@ class _Problem:
                 start[k] = START[k]
         start.update(cfg.start)
         bounds = default_bounds(base) | dict(cfg.bounds)
-        self.lag = "tau_m" in self.free or base.tau_m > 0
-        if self.lag and "tau_m" not in self.free and base.tau_m <= 0:
-            raise ConfigError("tau_m must be > 0 for the motor-lag structure")
         self.base = base.with_(**{k: float(v) for k, v in start.items()})
+        self.lag = "tau_m" in self.free or self.base.tau_m > 0
         self.theta0 = model.theta_of(self.base)
         self.idx = np.array([model.THETA_INDEX[k] for k in self.free])
         self.is_log = np.array([k not in LINEAR for k in self.free])
@@ -140,6 +141,11 @@ class _Problem:
         if np.any(lo >= hi):
             bad = [k for k, a, b in zip(self.free, lo, hi, strict=True) if a >= b]
             raise ConfigError(f"empty bounds (lower >= upper) for {bad}")
+        for i, k in enumerate(self.free):
+            if k not in cfg.start:  # a default start moves inside narrowed bounds
+                start[k] = float(np.clip(start[k], lo[i], hi[i]))
+        self.base = base.with_(**{k: float(v) for k, v in start.items()})
+        self.theta0 = model.theta_of(self.base)
         for k, a, b in zip(self.free, lo, hi, strict=True):
             v = start[k]
             if not (a <= v <= b):
@@ -319,6 +325,15 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
     t_start = time.perf_counter()
     cfg = cfg or FitConfig()
     say = cfg.progress or (lambda s: None)
+    for seg_s in cfg.warm_segments:
+        # continuation: short segments make a nearly convex problem whose solution
+        # starts the longer segments inside their basin of attraction
+        if seg_s >= cfg.segment_s:
+            continue
+        say(f"warm start on {seg_s} s segments")
+        pre = solve(base, exps, replace(cfg, segment_s=seg_s, warm_segments=(), reweight=0,
+                                        max_iter=min(cfg.max_iter, 30)))
+        base = base.with_(**{k: getattr(pre.params, k) for k in cfg.free})
     prob = _Problem(base, exps, cfg)
     say(f"fitting {prob.nf} parameters {list(prob.free)} on {prob.seg.n} segments of "
         f"{cfg.segment_s} s from {len(exps)} log(s), {prob.hover.shape[0]} hover points")

@@ -20,7 +20,8 @@ from ident.problem import LINEAR, Solution
 Z95 = float(sps.norm.ppf(0.975))
 #: Typical scale of the linear-scale parameters, used to scale their
 #: sensitivities like a relative change of a log-scale one.
-LINEAR_SCALE = {"e_offset": 0.1, "k_pitch": 0.01}
+LINEAR_SCALE = {"e_offset": 0.1, "k_pitch": 0.01, "d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05,
+                "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
 CORR_WARN = 0.95
 WEAK_REL_SD = 0.1  # a direction known to worse than 10 % (relative) is weak
 
@@ -114,7 +115,8 @@ def compute(sol: Solution) -> FitStats:
         if k in LINEAR:
             lo, hi = sol.z[i] - Z95 * sd_z[i], sol.z[i] + Z95 * sd_z[i]
         else:
-            lo, hi = math.exp(sol.z[i] - Z95 * sd_z[i]), math.exp(sol.z[i] + Z95 * sd_z[i])
+            lo = math.exp(min(sol.z[i] - Z95 * sd_z[i], 700.0))
+            hi = math.exp(min(sol.z[i] + Z95 * sd_z[i], 700.0))
         span = hi_b[i] - lo_b[i]
         at = ""
         if sol.z[i] - lo_b[i] < 1e-4 * span:
