@@ -13,7 +13,7 @@ Equations (lab report eq. 2a-2c, with the terms the report left out)::
 
     J_p p''      = l_p Kf (Vb - Vf) - d_p p' - c_p sgn(p') - k_pitch sin p
     J_e e''      = g (m_c l_c - 2 m_p l_h) cos e + Kf (Vf + Vb) l_h cos p
-                   - d_e e' - c_e sgn(e')
+                   - d_e e' - c_e sgn(e') - k_elev sin e
     J_lambda l'' = Kf (Vf + Vb) l_h sin p cos e - d_lambda l' - c_lambda sgn(l')
 
 ``sgn`` is smoothed as ``tanh(w / COULOMB_EPS)`` so that the equations stay
@@ -67,7 +67,7 @@ STATE_UNITS = ("rad", "rad/s", "rad", "rad/s", "rad", "rad/s", "V", "V")
 THETA_FIELDS: tuple[str, ...] = (
     "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
     "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
-    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
+    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev",
 )
 THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
 N_THETA = len(THETA_FIELDS)
@@ -129,8 +129,9 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
             - t["k_pitch"] * ca.sin(p) + d[0]) / t["J_p"]
     # eq. (2b)
     grav = t["g"] * (t["m_c"] * t["l_c"] - 2.0 * t["m_p"] * t["l_h"])
+    # ... + an elevation restoring torque about the true horizontal (k_elev, default 0)
     e_dd = (grav * ca.cos(e) + thrust_sum * t["l_h"] * ca.cos(p)
-            - t["d_e"] * ed - coulomb(t["c_e"], ed) + d[1]) / t["J_e"]
+            - t["d_e"] * ed - coulomb(t["c_e"], ed) - t["k_elev"] * ca.sin(e) + d[1]) / t["J_e"]
     # eq. (2c)
     lam_dd = (thrust_sum * t["l_h"] * ca.sin(p) * ca.cos(e)
               - t["d_lambda"] * lamd - coulomb(t["c_lambda"], lamd) + d[2]) / t["J_lambda"]

@@ -41,6 +41,8 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
     "c_p": ("N m", "Coulomb friction torque, pitch", "nonneg"),
     "c_e": ("N m", "Coulomb friction torque, elevation", "nonneg"),
     "c_lambda": ("N m", "Coulomb friction torque, travel", "nonneg"),
+    "k_elev": ("N m", "elevation restoring torque -k_elev sin(e) (cables, counterweight off "
+               "the arm line); 0 = none", "any"),
 }
 
 #: Keys written to and read from TOML, in this order (the foundation's list,
@@ -48,7 +50,7 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
 TOML_KEYS: tuple[str, ...] = (
     "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
     "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
-    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
+    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev",
 )
 
 
@@ -81,6 +83,7 @@ class RigParams:
     c_p: float = 0.0
     c_e: float = 0.0
     c_lambda: float = 0.0
+    k_elev: float = 0.0
     g: float = 9.81
     name: str = "custom"
 

@@ -29,7 +29,10 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
     "lag+pendulum": problem.DEFAULT_FREE + ("tau_m", "k_pitch"),
     "lag+pendulum+coulomb": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e",
                                                     "c_lambda"),
+    "lag+pendulum+spring": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev"),
 }
+#: Terms that may be pruned (fixed at 0) when the data drives them to zero.
+PRUNABLE = frozenset({"d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda"})
 #: A richer structure must lift the held-out score by this much (fit % points) to be chosen.
 PARSIMONY_POINTS = 1.0
 
@@ -89,10 +92,13 @@ def experiments(logs: list[Log | xp.Experiment]) -> list[xp.Experiment]:
 
 
 def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
-        cfg: problem.FitConfig | None = None, *, structure: str | None = None) -> FitResult:
+        cfg: problem.FitConfig | None = None, *, structure: str | None = None,
+        prune: bool = True) -> FitResult:
     """Identify the free parameters of ``rig`` (a preset name or RigParams) from logs.
 
     ``structure`` names an entry of STRUCTURES and overrides ``cfg.free``.
+    ``prune``: damping/friction terms that end at their zero bound are fixed
+    at 0 and the rest refitted, so that no reported parameter sits at a bound.
     Raises ConfigError / LogFormatError on bad input, SolverError on failure.
     """
     base = hwp.resolve(rig)
@@ -105,9 +111,27 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     exps = experiments(logs)
     sol = problem.solve(base, exps, cfg)
     st = stats.compute(sol)
+    pruned: list[str] = []
+    while prune:
+        # a damping or friction term the data drives to its zero bound is absent:
+        # fix it at 0 and refit the rest (structure selection by the data itself)
+        zero = [p.name for p in st.params if p.at_bound == "lower" and p.name in PRUNABLE]
+        if not zero or len(zero) == len(cfg.free):
+            break
+        pruned += zero
+        if cfg.progress:
+            cfg.progress(f"fixing {zero} at 0 (at their zero bound) and refitting")
+        base = sol.params.with_(name=base.name, **{k: 0.0 for k in zero})
+        cfg = replace(cfg, free=tuple(k for k in cfg.free if k not in zero),
+                      start={k: v for k, v in cfg.start.items() if k not in zero},
+                      warm_segments=())
+        sol = problem.solve(base, exps, cfg)
+        st = stats.compute(sol)
     fits = tuple(metrics.log_fit(sol.params, ex) for ex in exps)
     name = structure or next((k for k, v in STRUCTURES.items() if v == tuple(cfg.free)),
                              "custom")
+    if pruned:
+        name += " without " + ",".join(pruned)
     return FitResult(sol.params, sol, st, fits, metrics.hover_check(sol.params, exps), name,
                      tuple(ex.name for ex in exps))
 

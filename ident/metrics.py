@@ -155,7 +155,9 @@ def hover_check(params: RigParams, exps: list[xp.Experiment]) -> dict:
         return {"measured_V": float("nan"), "model_V": float("nan"),
                 "rel_error": float("nan"), "n_windows": 0}
     vs, e, p = pts.T
-    mod = params.Vs0 * np.cos(e + params.e_offset) / np.cos(p)
+    et = e + params.e_offset
+    spring = params.k_elev * np.sin(et) / (params.Kf * params.l_h)
+    mod = (params.Vs0 * np.cos(et) + spring) / np.cos(p)
     meas, m = float(vs.mean()), float(mod.mean())
     return {"measured_V": meas, "model_V": m, "rel_error": (m - meas) / meas,
             "n_windows": int(pts.shape[0])}

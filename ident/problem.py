@@ -35,13 +35,15 @@ from ident.shooting import simulate_batch
 DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
                                  "d_p", "d_e", "d_lambda")
 #: Parameters the fit can free (the others are geometry, masses and the clamp).
-FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda")
+FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
+                                            "k_elev")
 #: Fitted on a linear scale (may be zero or negative: offsets, the restoring
 #: torque, and damping/friction terms whose absence is a physical answer);
 #: all others (Kf, inertias, lag) are positive and fitted in log space.
-LINEAR = frozenset({"e_offset", "k_pitch", "d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda"})
+LINEAR = frozenset({"e_offset", "k_pitch", "d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda",
+                    "k_elev"})
 #: Starting values for terms a preset leaves at zero (log space cannot start at 0).
-START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0,
+START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0, "k_elev": 0.0,
          "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
 OUT_STATES = (model.State.P, model.State.E, model.State.LAMBDA)
 SIGMA_FLOOR = 1e-7  # rad / V: residual scale floor for noise-free data
@@ -54,7 +56,8 @@ def default_bounds(base: RigParams) -> dict[str, tuple[float, float]]:
             "J_lambda": (0.1 * jl, 10 * jl), "e_offset": (-1.4, 1.4),
             "d_p": (0.0, 10.0), "d_e": (0.0, 10.0), "d_lambda": (0.0, 10.0),
             "tau_m": (0.002, 1.0), "k_pitch": (-2.0, 2.0),
-            "c_p": (0.0, 2.0), "c_e": (0.0, 2.0), "c_lambda": (0.0, 2.0)}
+            "c_p": (0.0, 2.0), "c_e": (0.0, 2.0), "c_lambda": (0.0, 2.0),
+            "k_elev": (-10.0, 10.0)}
 
 
 @dataclass(frozen=True)
@@ -215,7 +218,9 @@ class _Problem:
         grav = t["g"] * (t["m_c"] * t["l_c"] - 2 * t["m_p"] * t["l_h"])
         vs0 = -grav / (t["Kf"] * t["l_h"])  # eq. (7a)
         vs, e, p = self.hover.T
-        return vs - vs0 * np.cos(e + t["e_offset"]) / np.cos(p)  # eq. (2b) at rest
+        et = e + t["e_offset"]
+        # eq. (2b) at rest, with the restoring torque k_elev sin(e)
+        return vs - (vs0 * np.cos(et) + t["k_elev"] * np.sin(et) / (t["Kf"] * t["l_h"])) / np.cos(p)
 
     def prior_res(self, z: np.ndarray) -> np.ndarray:
         th = self.theta_of(z)
