@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit around voltage glitches instead of rejecting the log")
     f.add_argument("--json", action="store_true", help="print the statistics as JSON")
     f.set_defaults(func=_cmd_fit)
-    v = sub.add_parser("validate", help="fit % of parameters on held-out logs")
+    v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
     v.add_argument("logs", nargs="+")
     v.add_argument("--params", required=True, help="parameter TOML (from fit)")
     v.add_argument("--layout")

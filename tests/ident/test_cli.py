@@ -97,3 +97,23 @@ def test_real_subprocess_validate(logs, tmp_path):
                            str(tmp_path / "missing.toml"), str(logs[0])],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "not found" in proc.stderr
+
+
+def test_help_exits_0(capsys):
+    assert cli.main(["--help"]) == 0
+    assert cli.main(["fit", "--help"]) == 0
+    assert "heli-ident fit" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_demo_fit_writes_and_recovers(tmp_path):
+    import ident
+
+    res = ident.demo_fit(tmp_path / "demo")
+    assert (tmp_path / "demo" / "fit.toml").exists()
+    assert (tmp_path / "demo" / "report" / "stats.json").exists()
+    truth = synthetic.synthetic_rig()
+    est = res.stats.by_name()
+    for name in ("Kf", "J_p", "J_e", "tau_m"):
+        # two 30 s noisy logs of the true structure: within 4 standard errors
+        assert abs(est[name].value - getattr(truth, name)) < 4 * est[name].std_err, name
