@@ -11,10 +11,16 @@ each is clamped to ``[v_min, v_max]`` as the rig's amplifier does.
 
 Equations (lab report eq. 2a-2c, with the terms the report left out)::
 
-    J_p p''      = l_p Kf (Vb - Vf) - d_p p' - c_p sgn(p') - k_pitch sin p
-    J_e e''      = g (m_c l_c - 2 m_p l_h) cos e + Kf (Vf + Vb) l_h cos p
+    J_p p''      = l_p (F(Vb) - F(Vf)) - d_p p' - c_p sgn(p') - k_pitch sin p
+    J_e e''      = g (m_c l_c - 2 m_p l_h) cos e + (F(Vf) + F(Vb)) l_h cos p
                    - d_e e' - c_e sgn(e') - k_elev sin e
-    J_lambda l'' = Kf (Vf + Vb) l_h sin p cos e - d_lambda l' - c_lambda sgn(l')
+    J_lambda l'' = (F(Vf) + F(Vb)) l_h sin p cos e - d_lambda l' - c_lambda sgn(l')
+
+with the thrust of one motor ``F(V) = Kf V + Kf2 V|V|`` (the report's eq. 1
+when Kf2 = 0), and with ``k_cf`` the arm's centrifugal and Coriolis terms::
+
+    e''      += -k_cf sin e cos e lambda'^2
+    lambda'' = (torque + 2 k_cf J_e sin e cos e e' lambda') / (J_lambda - k_cf J_e sin^2 e)
 
 ``sgn`` is smoothed as ``tanh(w / COULOMB_EPS)`` so that the equations stay
 differentiable for Gauss-Newton and the FMU's directional derivatives.
@@ -67,7 +73,7 @@ STATE_UNITS = ("rad", "rad/s", "rad", "rad/s", "rad", "rad/s", "V", "V")
 THETA_FIELDS: tuple[str, ...] = (
     "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
     "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
-    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev",
+    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
 )
 THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
 N_THETA = len(THETA_FIELDS)
@@ -119,13 +125,16 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
         vf, vb = x[6], x[7]
     else:
         vf, vb = u_sat[0], u_sat[1]
-    thrust_sum = t["Kf"] * (vf + vb)
+    # thrust per motor Kf v + Kf2 v|v| (Kf2 = 0: the report's linear eq. 1)
+    f_f = t["Kf"] * vf + t["Kf2"] * vf * ca.fabs(vf)
+    f_b = t["Kf"] * vb + t["Kf2"] * vb * ca.fabs(vb)
+    thrust_sum = f_f + f_b
 
     def coulomb(c, w):
         return c * ca.tanh(w / COULOMB_EPS)
 
     # eq. (2a) + viscous damping + Coulomb friction + pendulum restoring torque
-    p_dd = (t["l_p"] * t["Kf"] * (vb - vf) - t["d_p"] * pd - coulomb(t["c_p"], pd)
+    p_dd = (t["l_p"] * (f_b - f_f) - t["d_p"] * pd - coulomb(t["c_p"], pd)
             - t["k_pitch"] * ca.sin(p) + d[0]) / t["J_p"]
     # eq. (2b)
     grav = t["g"] * (t["m_c"] * t["l_c"] - 2.0 * t["m_p"] * t["l_h"])
@@ -133,8 +142,17 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
     e_dd = (grav * ca.cos(e) + thrust_sum * t["l_h"] * ca.cos(p)
             - t["d_e"] * ed - coulomb(t["c_e"], ed) - t["k_elev"] * ca.sin(e) + d[1]) / t["J_e"]
     # eq. (2c)
-    lam_dd = (thrust_sum * t["l_h"] * ca.sin(p) * ca.cos(e)
-              - t["d_lambda"] * lamd - coulomb(t["c_lambda"], lamd) + d[2]) / t["J_lambda"]
+    torque_lam = (thrust_sum * t["l_h"] * ca.sin(p) * ca.cos(e)
+                  - t["d_lambda"] * lamd - coulomb(t["c_lambda"], lamd) + d[2])
+    # The arm's rotation about the travel axis (k_cf = 1: Lagrange's equations of
+    # a rigid arm whose elevation inertia J_e also turns with the travel, so its
+    # travel inertia is J_lambda - J_e sin^2 e): centrifugal torque on the
+    # elevation, Coriolis torque on the travel. The report's eq. (2) leaves it
+    # out (k_cf = 0); a rig spinning at 1-2 rad/s needs it.
+    sc = ca.sin(e) * ca.cos(e)
+    e_dd = e_dd - t["k_cf"] * sc * lamd * lamd
+    lam_dd = ((torque_lam + 2.0 * t["k_cf"] * t["J_e"] * sc * ed * lamd)
+              / (t["J_lambda"] - t["k_cf"] * t["J_e"] * ca.sin(e) ** 2))
     out = [pd, p_dd, ed, e_dd, lamd, lam_dd]
     if motor_lag:
         out += [(u_sat[0] - vf) / t["tau_m"], (u_sat[1] - vb) / t["tau_m"]]

@@ -43,14 +43,21 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
     "c_lambda": ("N m", "Coulomb friction torque, travel", "nonneg"),
     "k_elev": ("N m", "elevation restoring torque -k_elev sin(e) (cables, counterweight off "
                "the arm line); 0 = none", "any"),
+    "Kf2": ("N/V^2", "quadratic thrust term: each motor pushes Kf V + Kf2 V|V| (rotor "
+            "thrust grows with the square of its speed); 0 = linear", "any"),
+    "k_cf": ("1", "centrifugal and Coriolis coupling of the arm's travel rotation: "
+             "1 = rigid arm of point masses, 0 = the report's eq. 2 without it", "nonneg"),
 }
+
+#: The rig's elevation stops, rad: the true elevation stays within +-E_STOP.
+E_STOP = 1.0
 
 #: Keys written to and read from TOML, in this order (the foundation's list,
 #: then the extended model terms).
 TOML_KEYS: tuple[str, ...] = (
     "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
     "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
-    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev",
+    "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
 )
 
 
@@ -84,6 +91,8 @@ class RigParams:
     c_e: float = 0.0
     c_lambda: float = 0.0
     k_elev: float = 0.0
+    Kf2: float = 0.0
+    k_cf: float = 0.0
     g: float = 9.81
     name: str = "custom"
 
@@ -107,6 +116,11 @@ class RigParams:
                 raise ConfigError(f"RigParams.{f.name} must lie in (-pi/2, pi/2) rad, got {value}")
         if self.v_min >= self.v_max:
             raise ConfigError(f"RigParams.v_min must be < v_max, got {self.v_min} >= {self.v_max}")
+        if self.k_cf * self.J_e * math.sin(E_STOP) ** 2 >= self.J_lambda:
+            raise ConfigError(f"RigParams.k_cf: the travel inertia J_lambda - k_cf J_e sin^2 e "
+                              f"must stay positive up to the elevation stops (|e| < {E_STOP} "
+                              f"rad), got k_cf={self.k_cf} with J_e={self.J_e}, "
+                              f"J_lambda={self.J_lambda}")
         if self.gravity_torque >= 0.0:
             raise ConfigError(
                 "RigParams: the head must be heavier than the counterweight "
@@ -123,24 +137,34 @@ class RigParams:
         return self.g * (self.m_c * self.l_c - 2.0 * self.m_p * self.l_h)
 
     @property
+    def Kf_hover(self) -> float:
+        """Thrust slope of each motor at the hover voltage Vs0/2, N/V.
+
+        Equals Kf for the report's linear thrust; with Kf2 it is
+        d(Kf v + Kf2 v|v|)/dv = Kf + Kf2 Vs0, the constant a linear design at
+        hover must use (eq. 4 linearized about the operating point).
+        """
+        return self.Kf + self.Kf2 * self.Vs0
+
+    @property
     def L1(self) -> float:
-        """L1 = Kf l_p, N m / V (eq. 4a)."""
-        return self.Kf * self.l_p
+        """L1 = Kf l_p, N m / V (eq. 4a; Kf at hover, :attr:`Kf_hover`)."""
+        return self.Kf_hover * self.l_p
 
     @property
     def L2(self) -> float:
-        """L2 = Kf l_h, N m / V (eq. 4b)."""
-        return self.Kf * self.l_h
+        """L2 = Kf l_h, N m / V (eq. 4b; Kf at hover)."""
+        return self.Kf_hover * self.l_h
 
     @property
     def L3(self) -> float:
-        """L3 = Kf l_h, N m / V (eq. 4c)."""
-        return self.Kf * self.l_h
+        """L3 = Kf l_h, N m / V (eq. 4c; Kf at hover)."""
+        return self.Kf_hover * self.l_h
 
     @property
     def Vs0(self) -> float:
-        """Hover sum voltage at p = e = 0, V (eq. 7a)."""
-        return -self.gravity_torque / (self.Kf * self.l_h)
+        """Hover sum voltage at p = e = 0, V (eq. 7a; with Kf2, the root of the thrust curve)."""
+        return float(self.hover_vs(-self.e_offset))
 
     @property
     def K1(self) -> float:
@@ -157,14 +181,17 @@ class RigParams:
         """K3 = Vs0 L3 / J_lambda, 1/s^2 (eq. 5c)."""
         return self.Vs0 * self.L3 / self.J_lambda
 
-    def hover_vs(self, e_encoder: float = 0.0) -> float:
-        """Quasi-static sum voltage that holds the arm still at an encoder elevation, V.
+    def hover_vs(self, e_encoder=0.0, p=0.0, travel_rate=0.0):
+        """Quasi-static sum voltage that holds the arm's elevation still, V (float or array).
 
-        From eq. (2b) with p = 0 and no motion: Kf Vs l_h = -gravity_torque cos(e_true),
-        e_true = e_encoder + e_offset. This is what a rig log's slow segments measure,
-        and what pins Kf and e_offset together.
+        e_encoder: encoder elevation, rad; p: pitch, rad; travel_rate: rad/s
+        (scalars or arrays).
+        This is what a rig log's slow segments measure, and what pins Kf and
+        e_offset together. See :func:`hover_sum_voltage`.
         """
-        return self.Vs0 * math.cos(e_encoder + self.e_offset)
+        return hover_sum_voltage(self.Kf, self.Kf2, self.l_h, self.gravity_torque, self.k_elev,
+                                 np.asarray(e_encoder) + self.e_offset, p, travel_rate,
+                                 self.k_cf, self.J_e)
 
     def with_(self, **changes: float | str) -> RigParams:
         """A copy with some fields changed (validated)."""
@@ -177,6 +204,26 @@ class RigParams:
         """The numeric fields as a dict keyed by the TOML names."""
         d = asdict(self)
         return {k: d[k] for k in TOML_KEYS}
+
+
+def hover_sum_voltage(Kf, Kf2, l_h, gravity_torque, k_elev, e_true, p=0.0,
+                      travel_rate=0.0, k_cf=0.0, J_e=0.0):
+    """Sum voltage Vs = Vf + Vb that holds the arm's elevation still, V.
+
+    Eq. (2b) with p' = e' = 0 and Vf = Vb = v, the arm turning at
+    ``travel_rate`` rad/s: 2 (Kf v + Kf2 v^2) l_h cos p = -gravity_torque cos e
+    + k_elev sin e + k_cf J_e sin e cos e lambda'^2 (the centrifugal torque of
+    :mod:`hw.model`). With Kf2 = 0 and no travel this is eq. (7a) scaled by cos e. Works on floats, numpy arrays
+    and parameter arrays alike; the quadratic is solved in the form that
+    stays exact as Kf2 -> 0. NaN where no positive voltage holds the arm.
+    """
+    torque = (-gravity_torque * np.cos(e_true) + k_elev * np.sin(e_true)
+              + k_cf * J_e * np.sin(e_true) * np.cos(e_true) * np.square(travel_rate))
+    force = torque / (2.0 * l_h * np.cos(p))
+    disc = Kf * Kf + 4.0 * Kf2 * force
+    with np.errstate(invalid="ignore"):
+        v = 2.0 * force / (Kf + np.sqrt(np.where(disc >= 0.0, disc, np.nan)))
+    return 2.0 * v
 
 
 def kf_from_hover(vs0: float, *, l_c: float, l_h: float, m_p: float, m_c: float,

@@ -10,7 +10,7 @@ Value references::
     20-22    inputs    tau_p, tau_e, tau_lambda  (disturbance torques, N m)
     30-35    outputs   imu_gx, imu_gy, imu_gz, imu_ax, imu_ay, imu_az  (noise-free IMU,
                        hw.imu.imu_function: body rates rad/s, specific force m/s^2)
-    100-120  parameters, every RigParams field in hw.model.THETA_FIELDS order
+    100-198  parameters, every RigParams field in hw.model.THETA_FIELDS order
     199      parameter h_max, the largest RK4 sub-step inside doStep
     200-207  states x_p ... x_lambda_dot (, x_vf, x_vb): true angles and rates
     300-307  their derivatives der(x_...)

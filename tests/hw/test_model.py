@@ -10,7 +10,7 @@ from hw import linear, model, sim
 def _rich(report):
     # every optional term switched on, so the comparison exercises all of them
     return report.with_(d_p=0.004, d_e=0.05, d_lambda=0.05, tau_m=0.12, k_pitch=0.02,
-                        c_p=0.002, c_e=0.01, c_lambda=0.01)
+                        c_p=0.002, c_e=0.01, c_lambda=0.01, k_elev=0.1, Kf2=0.01, k_cf=1.0)
 
 
 @pytest.mark.parametrize("lagged", [False, True])
@@ -87,6 +87,54 @@ def test_terms_have_the_documented_signs(report):
     # the disturbance torque enters each axis through its inertia
     xd = np.array(f(x, hov, model.theta_of(base), [0.1, 0.0, 0.0])).ravel()
     assert xd[1] - x0[1] == pytest.approx(0.1 / base.J_p)
+
+
+def test_quadratic_thrust_curve(report):
+    # F(V) = Kf V + Kf2 V|V| per motor: the pitch acceleration of one motor alone
+    f = model.dynamics(False)
+    x = np.zeros(6)
+    p = report.with_(Kf2=0.02)
+    for v in (-3.0, 1.0, 4.0):
+        xa = np.array(f(x, [0.0, v], model.theta_of(p), np.zeros(3))).ravel()
+        force = p.Kf * v + p.Kf2 * v * abs(v)
+        assert xa[1] == pytest.approx(p.l_p * force / p.J_p, rel=1e-12)
+
+
+def test_linear_design_uses_the_slope_at_hover(report):
+    # eq. (4) linearized at the operating point: L1 = l_p dF/dV at Vs0/2
+    p = report.with_(Kf2=0.015, Kf=report.Kf * 0.8)
+    v0, h = p.Vs0 / 2.0, 1e-6
+    slope = ((p.Kf * (v0 + h) + p.Kf2 * (v0 + h) ** 2)
+             - (p.Kf * (v0 - h) + p.Kf2 * (v0 - h) ** 2)) / (2 * h)
+    assert p.Kf_hover == pytest.approx(slope, rel=1e-8)
+    assert p.L1 == pytest.approx(slope * p.l_p, rel=1e-8)
+    b = linear.linearize(p, "report6").B  # the CasADi Jacobian at hover
+    assert b[1, 1] == pytest.approx(p.K1, rel=1e-9)  # p'' = K1 Vd
+    assert b[3, 0] == pytest.approx(p.K2, rel=1e-9)  # e'' = K2 Vs_tilde
+
+
+def test_arm_rotation_terms(report):
+    # k_cf = 1: Lagrange's equations of the rigid arm (travel inertia J_lambda - J_e sin^2 e)
+    f = model.dynamics(False)
+    p = report.with_(k_cf=1.0)
+    x = np.array([0.0, 0.0, -0.3, 0.4, 0.0, 1.5])
+    u = model.hover_input(p)
+    with_cf = np.array(f(x, u, model.theta_of(p), np.zeros(3))).ravel()
+    without = np.array(f(x, u, model.theta_of(report), np.zeros(3))).ravel()
+    sc = np.sin(-0.3) * np.cos(-0.3)
+    # centrifugal: the spinning arm is pushed toward the horizontal
+    assert with_cf[3] - without[3] == pytest.approx(-sc * 1.5**2, rel=1e-12)
+    assert with_cf[3] > without[3]  # below the horizontal (e < 0) it lifts the arm
+    # Coriolis: the travel torque 2 J_e sin e cos e e' lambda' over the reduced inertia
+    assert with_cf[5] == pytest.approx(2 * p.J_e * sc * 0.4 * 1.5
+                                       / (p.J_lambda - p.J_e * np.sin(-0.3) ** 2), rel=1e-12)
+    # with no torques the arm's angular momentum about the travel axis is conserved
+    pf = p.with_(d_p=0.0, d_e=0.0, d_lambda=0.0)
+    x0 = np.array([0.0, 0.0, -0.3, 0.4, 0.0, 1.5])
+    u0 = np.zeros(2)  # no thrust: the arm swings under gravity while it spins
+    xs = sim.simulate_inputs(pf, x0, np.zeros((500, 2)) + u0)
+    h = (pf.J_lambda - pf.J_e * np.sin(xs[:, 2]) ** 2) * xs[:, 5]
+    np.testing.assert_allclose(h, h[0], rtol=1e-9)
 
 
 def test_encoder_offset(report):

@@ -98,3 +98,16 @@ def test_hover_vs_follows_cos_of_true_elevation(report):
     # eq. (2b) at rest: Vs = Vs0 cos(e_true), e_true = e_enc + e_offset
     assert report.hover_vs(-report.e_offset) == pytest.approx(report.Vs0)
     assert report.hover_vs(0.0) == pytest.approx(report.Vs0 * math.cos(report.e_offset))
+
+
+def test_hover_vs_solves_the_thrust_curve(report):
+    # eq. (2b) at rest with F(V) = Kf V + Kf2 V|V| and a restoring torque k_elev sin(e)
+    p = report.with_(Kf2=0.01, k_elev=0.2, e_offset=0.1)
+    e_enc, pitch = np.array([-0.3, 0.0, 0.4]), np.array([0.0, 0.2, -0.1])
+    vs = p.hover_vs(e_enc, pitch)
+    v = vs / 2
+    e = e_enc + p.e_offset
+    torque = (p.gravity_torque * np.cos(e) + 2 * (p.Kf * v + p.Kf2 * v * v) * p.l_h
+              * np.cos(pitch) - p.k_elev * np.sin(e))
+    np.testing.assert_allclose(torque, 0.0, atol=1e-12)
+    assert report.with_(Kf2=1e-12).Vs0 == pytest.approx(report.Vs0, rel=1e-9)
