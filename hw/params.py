@@ -213,9 +213,9 @@ def hover_sum_voltage(Kf, Kf2, l_h, gravity_torque, k_elev, e_true, p=0.0,
     Eq. (2b) with p' = e' = 0 and Vf = Vb = v, the arm turning at
     ``travel_rate`` rad/s: 2 (Kf v + Kf2 v^2) l_h cos p = -gravity_torque cos e
     + k_elev sin e + k_cf J_e sin e cos e lambda'^2 (the centrifugal torque of
-    :mod:`hw.model`). With Kf2 = 0 and no travel this is eq. (7a) scaled by cos e. Works on floats, numpy arrays
-    and parameter arrays alike; the quadratic is solved in the form that
-    stays exact as Kf2 -> 0. NaN where no positive voltage holds the arm.
+    :mod:`hw.model`). With Kf2 = 0 and no travel this is eq. (7a) scaled by
+    cos e. Works on floats and numpy arrays alike; the quadratic is solved in
+    the form that stays exact as Kf2 -> 0. NaN where no positive voltage holds the arm.
     """
     torque = (-gravity_torque * np.cos(e_true) + k_elev * np.sin(e_true)
               + k_cf * J_e * np.sin(e_true) * np.cos(e_true) * np.square(travel_rate))

@@ -47,6 +47,16 @@ def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
     return logs
 
 
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
 def _parse_free(text: str | None) -> tuple[str, ...] | None:
     if text is None:
         return None
@@ -84,7 +94,7 @@ def _cmd_fit(a) -> int:
         say(f"elevation offset reference from the IMU: {val:+.4f} rad")
     cfg = problem.FitConfig(segment_s=a.segment, max_iter=a.max_iter,
                             hover=not a.no_hover, offset_ref=offset_ref, progress=say,
-                            bounds=_bounds(a.bound))
+                            bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate)
     free = _parse_free(a.free)
     if free is not None:
         cfg = replace(cfg, free=free)
@@ -92,7 +102,7 @@ def _cmd_fit(a) -> int:
     res = fitting.fit(logs, rig, cfg, structure=structure)
     report.write_params(res, a.out)
     if a.report:
-        report.write_report(res, fitting.experiments(logs), a.report)
+        report.write_report(res, fitting.experiments(logs, a.max_travel_rate), a.report)
     summ = res.summary()
     if a.json:
         print(report.to_json(summ))
@@ -121,7 +131,7 @@ def _cmd_validate(a) -> int:
     params = hwp.load(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
     ref = hwp.resolve(a.reference)
-    out = fitting.validate(params, logs, reference=ref)
+    out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
     if a.json:
         print(report.to_json(out))
         return 0
@@ -174,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--offset-sigma", type=float, default=0.02, help="std of that reference, rad")
     f.add_argument("--allow-glitches", action="store_true",
                    help="fit around voltage glitches instead of rejecting the log")
+    f.add_argument("--max-travel-rate", type=_positive, metavar="RAD_S",
+                   help="do not fit samples where the arm turns faster (a spun-up rig)")
     f.add_argument("--json", action="store_true", help="print the statistics as JSON")
     f.set_defaults(func=_cmd_fit)
     v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
@@ -182,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--layout")
     v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
     v.add_argument("--allow-glitches", action="store_true")
+    v.add_argument("--max-travel-rate", type=_positive, metavar="RAD_S",
+                   help="score only where the arm turns slower")
     v.add_argument("--json", action="store_true")
     v.set_defaults(func=_cmd_validate)
     d = sub.add_parser("demo", help="fit the built-in synthetic demo logs")

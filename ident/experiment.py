@@ -56,8 +56,13 @@ class Experiment:
         return int(self.t.size)
 
 
-def from_log(log: Log, *, name: str | None = None) -> Experiment:
+def from_log(log: Log, *, name: str | None = None,
+             travel_rate_max: float | None = None) -> Experiment:
     """An Experiment from a Log with p, e, lambda and Vf, Vb (see :mod:`hw.logio`).
+
+    ``travel_rate_max`` (rad/s): samples where the arm turns faster are not
+    fitted (a rig spun up by a pitch loop without travel control leaves the
+    regime the model covers: the rotors then see airspeed).
 
     Raises LogFormatError when a signal is missing or the sampling is not uniform.
     """
@@ -89,6 +94,13 @@ def from_log(log: Log, *, name: str | None = None) -> Experiment:
         guard = int(round(GLITCH_GUARD / dt))
         bad = np.convolve(g.astype(float), np.ones(2 * guard + 1), mode="same") > 0
         usable &= ~bad
+    if travel_rate_max is not None:
+        k = max(int(round(0.05 / dt)), 1)  # 50 ms moving average, then a centred slope
+        lam = np.convolve(y[:, OUT_LAMBDA], np.ones(2 * k + 1) / (2 * k + 1), mode="same")
+        fast = np.abs(np.gradient(lam, dt)) > travel_rate_max
+        fast[:k] = fast[-k:] = False
+        guard = int(round(0.25 / dt))
+        usable &= ~(np.convolve(fast.astype(float), np.ones(2 * guard + 1), mode="same") > 0)
     meta = dict(log.meta) | {"e_rest": e_rest}
     return Experiment(name or src, log.t.copy(), u, y, usable, float(dt), meta)
 
@@ -194,12 +206,16 @@ def lag_states(ex: Experiment, tau: float, v_min: float, v_max: float) -> np.nda
 
 
 def hover_points(ex: Experiment, params, *, window_s: float = 0.5,
-                 e_range: float = 0.02, p_max: float = 0.35) -> np.ndarray:
-    """Quasi-static flight windows: rows [mean Vs, mean e_enc, mean p], shape (k, 3).
+                 e_range: float = 0.02, p_max: float = 0.35,
+                 travel_rate_max: float = 1.0) -> np.ndarray:
+    """Quasi-static flight windows: rows [mean Vs, mean e_enc, mean p, travel rate], (k, 4).
 
     A window qualifies when it is usable, its elevation moves less than
     ``e_range`` rad, |p| stays below ``p_max`` rad and neither motor command
-    reaches the clamp (so the mean commanded Vs is the applied one).
+    reaches the clamp (so the mean commanded Vs is the applied one), and the
+    travel turns steadily and slower than ``travel_rate_max`` rad/s (the
+    centrifugal torque of a turning arm enters the balance, see
+    :func:`hw.params.hover_sum_voltage`).
     """
     n = max(int(round(window_s / ex.dt)), 2)
     rows = []
@@ -209,10 +225,19 @@ def hover_points(ex: Experiment, params, *, window_s: float = 0.5,
         sl = slice(k0, k0 + n)
         e = ex.y[sl, OUT_E]
         p = ex.y[sl, OUT_P]
-        if (ex.usable[sl].all() and in_clamp[sl].all() and np.ptp(e) < e_range
+        lam = ex.y[sl, OUT_LAMBDA]
+        if not (ex.usable[sl].all() and in_clamp[sl].all() and np.ptp(e) < e_range
                 and np.abs(p).max() < p_max):
-            rows.append([vs[sl].mean(), e.mean(), p.mean()])
-    return np.array(rows).reshape(-1, 3)
+            continue
+        tt = ex.t[sl] - ex.t[sl].mean()
+        rate = float(np.dot(tt, lam - lam.mean()) / np.dot(tt, tt))  # least-squares slope
+        # steady: the rate changes by less than 20 % over the window (no travel acceleration)
+        half = n // 2
+        r1 = (lam[half - 1] - lam[0]) / (tt[half - 1] - tt[0])
+        r2 = (lam[-1] - lam[half]) / (tt[-1] - tt[half])
+        if abs(rate) < travel_rate_max and abs(r2 - r1) < 0.2 * abs(rate) + 0.05:
+            rows.append([vs[sl].mean(), e.mean(), p.mean(), rate])
+    return np.array(rows).reshape(-1, 4)
 
 
 def imu_offset(log: Log) -> tuple[float, float] | None:
@@ -229,4 +254,5 @@ def imu_offset(log: Log) -> tuple[float, float] | None:
     if rest.sum() < 50:
         return None
     d = log["e_acc"][rest] - e[rest]
-    return float(np.mean(d)), float(np.std(d) / np.sqrt(rest.sum()))
+    # the median: the first samples can hold a filter's start value
+    return float(np.median(d)), float(np.std(d) / np.sqrt(rest.sum()))

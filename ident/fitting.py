@@ -86,9 +86,11 @@ class FitResult:
         return {"provenance": prov, "std_err": se, "ci95_low": lo, "ci95_high": hi}
 
 
-def experiments(logs: list[Log | xp.Experiment]) -> list[xp.Experiment]:
-    """Experiments from Logs (Experiments pass through)."""
-    return [lg if isinstance(lg, xp.Experiment) else xp.from_log(lg) for lg in logs]
+def experiments(logs: list[Log | xp.Experiment],
+                travel_rate_max: float | None = None) -> list[xp.Experiment]:
+    """Experiments from Logs (Experiments pass through); see :func:`ident.experiment.from_log`."""
+    return [lg if isinstance(lg, xp.Experiment)
+            else xp.from_log(lg, travel_rate_max=travel_rate_max) for lg in logs]
 
 
 def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
@@ -103,12 +105,14 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     """
     base = hwp.resolve(rig)
     cfg = cfg or problem.FitConfig()
+    if cfg.arm_rotation and base.k_cf == 0.0:
+        base = base.with_(k_cf=1.0)  # the rigid arm's own dynamics, not a fitted term
     if structure is not None:
         if structure not in STRUCTURES:
             raise ConfigError(f"unknown structure {structure!r}; choose one of "
                                   f"{list(STRUCTURES)}")
         cfg = replace(cfg, free=STRUCTURES[structure])
-    exps = experiments(logs)
+    exps = experiments(logs, cfg.travel_rate_max)
     sol = problem.solve(base, exps, cfg)
     st = stats.compute(sol)
     pruned: list[str] = []
@@ -165,12 +169,13 @@ def select_structure(train: list, held_out: list, rig: str | RigParams,
     return best, table
 
 
-def validate(params: RigParams, logs: list, *, reference: RigParams | None = None) -> dict:
+def validate(params: RigParams, logs: list, *, reference: RigParams | None = None,
+             travel_rate_max: float | None = None) -> dict:
     """Fit % of ``params`` on logs (held out), with ``reference`` (default Table 1) beside.
 
     Returns {"logs": [...per log...], "pooled": ..., "reference": ...}.
     """
-    exps = experiments(logs)
+    exps = experiments(logs, travel_rate_max)
     ref = reference or hwp.preset("report_2019")
     return {"params": params.name, "reference": ref.name,
             "logs": [metrics.log_fit(params, ex).as_dict() for ex in exps],

@@ -150,14 +150,12 @@ def hover_check(params: RigParams, exps: list[xp.Experiment]) -> dict:
     Returns measured mean Vs, model mean Vs over the same windows, the
     relative error and the number of windows (NaN when none qualify).
     """
-    pts = np.vstack([xp.hover_points(ex, params) for ex in exps] + [np.zeros((0, 3))])
+    pts = np.vstack([xp.hover_points(ex, params) for ex in exps] + [np.zeros((0, 4))])
     if pts.shape[0] == 0:
         return {"measured_V": float("nan"), "model_V": float("nan"),
                 "rel_error": float("nan"), "n_windows": 0}
-    vs, e, p = pts.T
-    et = e + params.e_offset
-    spring = params.k_elev * np.sin(et) / (params.Kf * params.l_h)
-    mod = (params.Vs0 * np.cos(et) + spring) / np.cos(p)
+    vs, e, p, rate = pts.T
+    mod = params.hover_vs(e, p, rate)
     meas, m = float(vs.mean()), float(mod.mean())
     return {"measured_V": meas, "model_V": m, "rel_error": (m - meas) / meas,
             "n_windows": int(pts.shape[0])}

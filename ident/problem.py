@@ -28,7 +28,7 @@ import numpy as np
 
 from hw import model
 from hw.errors import ConfigError, SolverError
-from hw.params import RigParams, point_mass_inertias
+from hw.params import RigParams, hover_sum_voltage, point_mass_inertias
 from ident import experiment as xp
 from ident.shooting import simulate_batch
 
@@ -36,12 +36,12 @@ DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
                                  "d_p", "d_e", "d_lambda")
 #: Parameters the fit can free (the others are geometry, masses and the clamp).
 FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
-                                            "k_elev")
+                                            "k_elev", "k_cf")
 #: Fitted on a linear scale (may be zero or negative: offsets, the restoring
 #: torque, and damping/friction terms whose absence is a physical answer);
 #: all others (Kf, inertias, lag) are positive and fitted in log space.
 LINEAR = frozenset({"e_offset", "k_pitch", "d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda",
-                    "k_elev"})
+                    "k_elev", "k_cf"})
 #: Starting values for terms a preset leaves at zero (log space cannot start at 0).
 START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0, "k_elev": 0.0,
          "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
@@ -57,7 +57,8 @@ def default_bounds(base: RigParams) -> dict[str, tuple[float, float]]:
             "d_p": (0.0, 10.0), "d_e": (0.0, 10.0), "d_lambda": (0.0, 10.0),
             "tau_m": (0.002, 1.0), "k_pitch": (-2.0, 2.0),
             "c_p": (0.0, 2.0), "c_e": (0.0, 2.0), "c_lambda": (0.0, 2.0),
-            "k_elev": (-10.0, 10.0)}
+            "k_elev": (-10.0, 10.0),
+            "k_cf": (0.0, 0.99 * base.J_lambda / base.J_e)}
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,10 @@ class FitConfig:
     free: parameters to fit (others fixed at the base's values); bounds and
     start override :func:`default_bounds` / the base values; segment_s the
     shooting segment length, s; hover / offset_ref the absolute references
-    (offset_ref = (e_offset, std) rad, e.g. from :func:`ident.experiment.imu_offset`).
+    (offset_ref = (e_offset, std) rad, e.g. from :func:`ident.experiment.imu_offset`);
+    arm_rotation: fit with the arm's centrifugal and Coriolis terms (k_cf = 1,
+    known physics, see :mod:`hw.model`) unless the base sets k_cf itself;
+    travel_rate_max: rad/s, samples of a faster-turning arm are not fitted.
     """
 
     free: tuple[str, ...] = DEFAULT_FREE
@@ -79,6 +83,8 @@ class FitConfig:
     hover: bool = True
     hover_sigma_min: float = 0.05
     offset_ref: tuple[float, float] | None = None
+    arm_rotation: bool = True
+    travel_rate_max: float | None = None
     reweight: int = 2
     warm_segments: tuple[float, ...] = (0.5,)
     progress: Callable[[str], None] | None = field(default=None, compare=False)
@@ -92,7 +98,7 @@ class Solution:
     dtheta_dz (nf,); info_z (nf, nf) reduced Gauss-Newton information of the
     weighted residuals (segment states eliminated); sigma per output channel
     (3,) rad and hover (V); x0 (nseg, nx) fitted segment initial states;
-    residuals (nseg, M, 3) unweighted; hover_points (k, 3); n_res, n_par.
+    residuals (nseg, M, 3) unweighted; hover_points (k, 4); n_res, n_par.
     """
 
     params: RigParams
@@ -160,7 +166,7 @@ class _Problem:
         nf = len(self.free)
         self.nf = nf
         hp = [xp.hover_points(ex, self.base) for ex in exps] if cfg.hover else []
-        self.hover = np.vstack(hp) if hp else np.zeros((0, 3))
+        self.hover = np.vstack(hp) if hp else np.zeros((0, 4))
         self.w = np.ones(3) / 0.01
         self.w_hover = 1.0 / 0.2
         self.w_off = 0.0 if cfg.offset_ref is None else 1.0 / max(cfg.offset_ref[1], 1e-4)
@@ -216,11 +222,10 @@ class _Problem:
             return np.zeros(0)
         t = {k: theta[i] for i, k in enumerate(model.THETA_FIELDS)}
         grav = t["g"] * (t["m_c"] * t["l_c"] - 2 * t["m_p"] * t["l_h"])
-        vs0 = -grav / (t["Kf"] * t["l_h"])  # eq. (7a)
-        vs, e, p = self.hover.T
-        et = e + t["e_offset"]
-        # eq. (2b) at rest, with the restoring torque k_elev sin(e)
-        return vs - (vs0 * np.cos(et) + t["k_elev"] * np.sin(et) / (t["Kf"] * t["l_h"])) / np.cos(p)
+        vs, e, p, rate = self.hover.T
+        # eq. (2b) at rest, with the restoring torque, the thrust curve and the turning arm
+        return vs - hover_sum_voltage(t["Kf"], t["Kf2"], t["l_h"], grav, t["k_elev"],
+                                      e + t["e_offset"], p, rate, t["k_cf"], t["J_e"])
 
     def prior_res(self, z: np.ndarray) -> np.ndarray:
         th = self.theta_of(z)
@@ -367,7 +372,15 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
     A, B, C, _, _ = _normal(r, rp, jx, jz, jp)
     S, _, _, _ = _schur(A, B, C)
     th = prob.theta_of(z)
-    params = model.params_from_theta(th, base).with_(name=f"{base.name}-fit")
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(r)) and np.all(np.isfinite(th))):
+        raise SolverError("the fit diverged (non-finite residuals or information matrix); "
+                          "fix some parameters (--free) or give a better start", "diverged")
+    try:
+        params = model.params_from_theta(th, base).with_(name=f"{base.name}-fit")
+    except ConfigError as exc:
+        raise SolverError(f"the fit ran to unphysical parameters ({exc}); the logs do not "
+                          f"pin them: fix some (--free) or add other manoeuvres",
+                          "unphysical") from None
     x0, _ = prob._x0_true(th, x0e)
     return Solution(params=params, free=prob.free, z=z, dtheta_dz=prob.dtheta_dz(z), info_z=S,
                     ssr=float(np.sum(r**2) + np.sum(rp**2)), n_res=int(r.size + rp.size),

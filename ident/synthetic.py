@@ -34,6 +34,7 @@ def synthetic_rig(*, friction: bool = True) -> RigParams:
                      e_offset=-0.5, d_p=0.02, d_e=0.08, d_lambda=0.12, tau_m=0.15,
                      k_pitch=0.04, c_p=0.004 if friction else 0.0,
                      c_e=0.02 if friction else 0.0, c_lambda=0.01 if friction else 0.0,
+                     k_cf=1.0,
                      name="synthetic")
 
 
@@ -99,3 +100,24 @@ def make_log(params: RigParams | None = None, *, duration: float = 30.0, seed: i
     meta = dict(log.meta) | {"source": f"synthetic:{seed}", "rig": params.name,
                              "noise_rad": noise, "truth": params.as_dict()}
     return Log(log.t, sig, dict(log.units), meta)
+
+
+def write_demo_logs(out_dir, n: int = 3, *, duration: float = 30.0,
+                    seed: int = 0) -> list:
+    """Write ``n`` demo logs of :func:`synthetic_rig` as ``synthetic-<seed>.npz``; their paths.
+
+    Each file is written atomically (see :func:`hw.log.save`); the folder is created.
+    """
+    from pathlib import Path
+
+    from hw import log as hwlog
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    truth = synthetic_rig()
+    paths = []
+    for i in range(n):
+        path = out / f"synthetic-{seed + i}.npz"
+        hwlog.save(make_log(truth, duration=duration, seed=seed + i), path)
+        paths.append(path)
+    return paths

@@ -117,3 +117,11 @@ def test_demo_fit_writes_and_recovers(tmp_path):
     for name in ("Kf", "J_p", "J_e", "tau_m"):
         # two 30 s noisy logs of the true structure: within 4 standard errors
         assert abs(est[name].value - getattr(truth, name)) < 4 * est[name].std_err, name
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "fast"])
+def test_bad_travel_rate_is_bad_input(logs, tmp_path, capsys, value):
+    out = tmp_path / "fit.toml"
+    rc = cli.main(["fit", str(logs[0]), "--out", str(out), "--max-travel-rate", value])
+    assert rc == 2 and not out.exists()
+    assert "positive number" in capsys.readouterr().err

@@ -74,3 +74,25 @@ def test_nrmse_fit_closed_forms(rng):
     np.testing.assert_allclose(metrics.nrmse_fit(y, np.tile(y.mean(0), (100, 1))), 0.0,
                                atol=1e-12)
     np.testing.assert_allclose(metrics.nrmse_fit(y, y + (y - y.mean(0))), 0.0, atol=1e-12)
+
+
+def test_fast_travel_is_not_usable_and_hover_sees_the_turning_arm():
+    lg = _log(n=6000)
+    t = lg.t
+    # the arm turns at 1.5 rad/s from t = 6 s on
+    lam = np.where(t < 6.0, 0.0, 1.5 * (t - 6.0))
+    lg = Log(t, dict(lg.signals) | {"lambda": lam}, meta={"source": "unit"})
+    slow = xp.from_log(lg)
+    cut = xp.from_log(lg, travel_rate_max=1.0)
+    fast = t > 6.3  # past the 0.25 s guard and the 50 ms smoothing
+    assert slow.usable[fast].all() and not cut.usable[fast].any()
+    assert (cut.usable[(t > 2.0) & (t < 5.5)]).all()  # slow flight stays
+    # hover windows report the travel rate; the turning arm's windows carry 1.5 rad/s
+    p = params.preset("heli_3_10").with_(k_cf=1.0)
+    pts = xp.hover_points(slow, p, travel_rate_max=2.0)
+    assert pts.shape[1] == 4
+    np.testing.assert_allclose(pts[pts[:, 3] > 0.1, 3], 1.5, rtol=1e-6)
+    assert np.all(np.abs(pts[pts[:, 3] <= 0.1, 3]) < 1e-9)
+    # the model's hover voltage at a true elevation below the horizontal drops as it turns
+    e_enc = -p.e_offset - 0.2
+    assert p.hover_vs(e_enc, 0.0, 1.5) < p.hover_vs(e_enc, 0.0, 0.0)
