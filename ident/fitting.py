@@ -30,9 +30,12 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
     "lag+pendulum+coulomb": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e",
                                                     "c_lambda"),
     "lag+pendulum+spring": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev"),
+    "lag+pendulum+spring+quad": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2"),
 }
+#: Start of the quadratic thrust term after the linear-thrust fit, N/V^2.
+KF2_START = 0.002
 #: Terms that may be pruned (fixed at 0) when the data drives them to zero.
-PRUNABLE = frozenset({"d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda"})
+PRUNABLE = frozenset({"d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda", "Kf2"})
 #: A richer structure must lift the held-out score by this much (fit % points) to be chosen.
 PARSIMONY_POINTS = 1.0
 
@@ -101,6 +104,8 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     ``structure`` names an entry of STRUCTURES and overrides ``cfg.free``.
     ``prune``: damping/friction terms that end at their zero bound are fixed
     at 0 and the rest refitted, so that no reported parameter sits at a bound.
+    A free quadratic thrust term ``Kf2`` (without a start value) is fitted by
+    continuation: first the linear-thrust fit, then Kf2 freed from it.
     Raises ConfigError / LogFormatError on bad input, SolverError on failure.
     """
     base = hwp.resolve(rig)
@@ -112,6 +117,21 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
             raise ConfigError(f"unknown structure {structure!r}; choose one of "
                                   f"{list(STRUCTURES)}")
         cfg = replace(cfg, free=STRUCTURES[structure])
+    if "Kf2" in cfg.free and "Kf2" not in cfg.start:
+        # Kf and Kf2 trade off: from a cold start the shooting stages diverge (measured
+        # on the KSteinsland logs), from the linear-thrust solution they converge
+        lin = fit(logs, base, replace(cfg, free=tuple(k for k in cfg.free if k != "Kf2")),
+                  prune=prune)
+        if cfg.progress:
+            cfg.progress("freeing the quadratic thrust term Kf2 from the linear-thrust fit")
+        start = {k: getattr(lin.params, k) for k in lin.solution.free} | {"Kf2": KF2_START}
+        res = fit(logs, lin.params.with_(name=base.name),
+                  replace(cfg, free=tuple(lin.solution.free) + ("Kf2",), start=start,
+                          warm_segments=()), prune=prune)
+        name = structure or "custom"
+        if "without" in lin.structure:
+            name += " without " + lin.structure.split(" without ")[1]
+        return replace(res, structure=name)
     exps = experiments(logs, cfg.travel_rate_max)
     sol = problem.solve(base, exps, cfg)
     st = stats.compute(sol)

@@ -22,7 +22,7 @@ Z95 = float(sps.norm.ppf(0.975))
 #: sensitivities like a relative change of a log-scale one.
 LINEAR_SCALE = {"e_offset": 0.1, "k_pitch": 0.01, "d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05,
                 "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01, "k_elev": 0.1,
-                "k_cf": 0.1}
+                "k_cf": 0.1, "Kf2": 0.01}
 CORR_WARN = 0.95
 WEAK_REL_SD = 0.1  # a direction known to worse than 10 % (relative) is weak
 

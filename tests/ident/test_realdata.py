@@ -24,7 +24,7 @@ from ident import fitting, metrics, problem
 
 pytestmark = [pytest.mark.realdata, pytest.mark.slow]
 
-STRUCTURE = {"ksteinsland": "lag+pendulum+spring", "pederhly": "lag+pendulum"}
+STRUCTURE = {"ksteinsland": "lag+pendulum+spring+quad", "pederhly": "lag+pendulum"}
 TRAVEL_RATE_MAX = {"pederhly": 1.0}
 
 
@@ -84,7 +84,7 @@ def test_held_out_fit_beats_table_1(family, request):
     mine = metrics.pooled_fit(res.params, test)
     table1 = metrics.pooled_fit(params.preset("report_2019"), test)
     # the fitted model predicts the held-out logs better than Table 1, on pitch and elevation
-    # (fit % points; measured: KSteinsland +33 / +26, Pederhly +9 / +7)
+    # (fit % points; measured: KSteinsland +39 / +30, Pederhly +9 / +7)
     assert mine.ahead_change[0] > table1.ahead_change[0] + 5.0
     assert mine.ahead_change[1] > table1.ahead_change[1] + 5.0
 
@@ -110,9 +110,12 @@ def test_pederhly_weak_elevation_is_flagged(pederhly):
 
 
 def test_ksteinsland_meets_the_issue_bar(ksteinsland):
+    # held-out 0.5 s-ahead change fit: >= 55 % pitch, >= 75 % elevation (measured 57.2 / 77.7)
     res, test, _ = ksteinsland
     fit = metrics.pooled_fit(res.params, test)
-    if fit.ahead_change[0] < 55.0 or fit.ahead_change[1] < 75.0:
-        pytest.xfail(f"held-out 0.5 s change fit {fit.ahead_change[0]:.1f} % pitch, "
-                     f"{fit.ahead_change[1]:.1f} % elevation (bar: 55 / 75 %)")
-    assert fit.ahead_change[0] >= 55.0 and fit.ahead_change[1] >= 75.0
+    assert fit.ahead_change[0] >= 55.0, fit.as_dict()
+    assert fit.ahead_change[1] >= 75.0, fit.as_dict()
+    # the thrust curve is the rotor's: Kf2 carries most of the thrust at hover
+    p = res.params
+    v = p.Vs0 / 2
+    assert p.Kf2 * v * v > p.Kf * v
