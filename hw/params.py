@@ -10,6 +10,7 @@ import math
 import os
 import tomllib
 from dataclasses import asdict, dataclass, fields, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -136,7 +137,7 @@ class RigParams:
         """
         return self.g * (self.m_c * self.l_c - 2.0 * self.m_p * self.l_h)
 
-    @property
+    @cached_property
     def Kf_hover(self) -> float:
         """Thrust slope of each motor at the hover voltage Vs0/2, N/V.
 
@@ -161,9 +162,12 @@ class RigParams:
         """L3 = Kf l_h, N m / V (eq. 4c; Kf at hover)."""
         return self.Kf_hover * self.l_h
 
-    @property
+    @cached_property
     def Vs0(self) -> float:
-        """Hover sum voltage at p = e = 0, V (eq. 7a; with Kf2, the root of the thrust curve)."""
+        """Hover sum voltage at p = e = 0, V (eq. 7a; with Kf2, the root of the thrust curve).
+
+        Cached (the instance is frozen): controllers and estimators read it every step.
+        """
         return float(self.hover_vs(-self.e_offset))
 
     @property
