@@ -128,9 +128,10 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         res = fit(logs, lin.params.with_(name=base.name),
                   replace(cfg, free=tuple(lin.solution.free) + ("Kf2",), start=start,
                           warm_segments=()), prune=prune)
-        name = structure or "custom"
-        if "without" in lin.structure:
-            name += " without " + lin.structure.split(" without ")[1]
+        # terms pruned in either stage (the second may prune Kf2 itself)
+        pruned = [r.structure.split(" without ")[1] for r in (lin, res)
+                  if " without " in r.structure]
+        name = (structure or "custom") + (" without " + ",".join(pruned) if pruned else "")
         return replace(res, structure=name)
     exps = experiments(logs, cfg.travel_rate_max)
     sol = problem.solve(base, exps, cfg)
@@ -209,8 +210,7 @@ def demo_logs(n: int = 2, duration: float = 30.0, seed: int = 0) -> list[Log]:
     """The built-in demo: ``n`` synthetic rig logs (see :mod:`ident.synthetic`)."""
     from ident import synthetic
 
-    truth = synthetic.synthetic_rig()
-    return [synthetic.make_log(truth, duration=duration, seed=seed + i) for i in range(n)]
+    return synthetic.demo_logs(n, duration=duration, seed=seed)
 
 
 def demo_fit(out_dir: str | os.PathLike | None = None, *, duration: float = 30.0,

@@ -102,9 +102,15 @@ def make_log(params: RigParams | None = None, *, duration: float = 30.0, seed: i
     return Log(log.t, sig, dict(log.units), meta)
 
 
+def demo_logs(n: int, *, duration: float = 30.0, seed: int = 0) -> list[Log]:
+    """``n`` logs of :func:`synthetic_rig` with seeds ``seed``, ``seed + 1``, ..."""
+    truth = synthetic_rig()
+    return [make_log(truth, duration=duration, seed=seed + i) for i in range(n)]
+
+
 def write_demo_logs(out_dir, n: int = 3, *, duration: float = 30.0,
                     seed: int = 0) -> list:
-    """Write ``n`` demo logs of :func:`synthetic_rig` as ``synthetic-<seed>.npz``; their paths.
+    """Write :func:`demo_logs` as ``synthetic-<seed>.npz`` files; their paths.
 
     Each file is written atomically (see :func:`hw.log.save`); the folder is created.
     """
@@ -114,10 +120,9 @@ def write_demo_logs(out_dir, n: int = 3, *, duration: float = 30.0,
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    truth = synthetic_rig()
     paths = []
-    for i in range(n):
-        path = out / f"synthetic-{seed + i}.npz"
-        hwlog.save(make_log(truth, duration=duration, seed=seed + i), path)
+    for i, lg in enumerate(demo_logs(n, duration=duration, seed=seed), start=seed):
+        path = out / f"synthetic-{i}.npz"
+        hwlog.save(lg, path)
         paths.append(path)
     return paths
