@@ -18,6 +18,26 @@ def real_data_root() -> Path:
     return Path(os.environ.get("HELILAB_REAL_DATA", REPO.parent / "shared" / "data" / "real"))
 
 
+#: The shipped layout of each real-log family, by the path prefix of its manifest entry.
+LAYOUT_BY_PREFIX: tuple[tuple[str, str], ...] = (
+    ("Pederhly/Lab_work/Lab_1/", "pederhly_lab1"),
+    ("KSteinsland/1_monovariable_control/", "ksteinsland_part1"),
+    ("KSteinsland/2_multivariable_control/task_3_lqr/", "ksteinsland_lqr"),
+    ("KSteinsland/2_multivariable_control/task_3_lqr_with_integral_action/", "ksteinsland_lqri"),
+    ("KSteinsland/4_kalman_filter/task_1/R_d_ground", "ksteinsland_task1_ground"),
+    ("KSteinsland/4_kalman_filter/task_1/", "ksteinsland_task1_imu"),
+    ("KSteinsland/4_kalman_filter/task_3/", "ksteinsland_task3_kalman"),
+)
+
+
+def layout_for(file: str) -> str:
+    """The shipped layout name for a manifest entry's ``file`` (first matching prefix)."""
+    for prefix, name in LAYOUT_BY_PREFIX:
+        if file.startswith(prefix):
+            return name
+    raise KeyError(f"no shipped layout for real log {file}")
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20191118)

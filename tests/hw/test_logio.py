@@ -10,6 +10,7 @@ import scipy.io
 
 from hw import logio
 from hw.errors import LogFormatError
+from tests.conftest import layout_for
 
 PART1_ROWS = ("t", "p_ref", "Vd", "Vs", "lambda", "lambda_dot", "p", "p_dot", "e", "e_dot")
 
@@ -49,7 +50,8 @@ def test_part1_reads_canonical_signals(tmp_path, rng):
 def test_every_shipped_layout_loads():
     names = logio.shipped_layouts()
     assert {"ksteinsland_part1", "ksteinsland_task1_imu", "ksteinsland_task1_ground",
-            "ksteinsland_task3_kalman", "pederhly_lab1"} <= set(names)
+            "ksteinsland_task3_kalman", "pederhly_lab1", "ksteinsland_lqr",
+            "ksteinsland_lqri"} <= set(names)
     for name in names:
         assert logio.load_layout(name).name == name
 
@@ -59,16 +61,10 @@ def test_every_real_log_reads_with_its_layout(real_data):
     manifest = json.loads((real_data / "manifest.json").read_text())
     for entry in manifest:
         f = entry["file"]
-        if f.startswith("Pederhly"):
-            lay = "pederhly_lab1"
-        elif "task_3" in f:
-            lay = "ksteinsland_task3_kalman"
-        elif "R_d_ground" in f:
-            lay = "ksteinsland_task1_ground"
-        elif "task_1" in f:
-            lay = "ksteinsland_task1_imu"
-        else:
-            lay = "ksteinsland_part1"
+        lay = logio.load_layout(layout_for(f))
+        # the layout's row map is the manifest's (every signal the manifest names)
+        rows = {name: int(row) for row, name in entry["signals"].items()}
+        assert {k: v for k, v in lay.signals.items() if k in rows} == rows, f
         log = logio.read_log(real_data / f, lay)
         # the manifest's duration, to one sample
         assert log.duration == pytest.approx(entry["duration_s"], abs=0.0021)
