@@ -34,3 +34,20 @@ class SolverError(HelilabError, RuntimeError):
     def __init__(self, message: str, status: str | int | None = None):
         super().__init__(message)
         self.status = status
+
+
+class OutputError(HelilabError, OSError):
+    """An output could not be written (full disk, no permission...).
+
+    The message names the output that failed; nothing of the output set was
+    published (the previous version, if any, is kept).
+    """
+
+
+class Terminated(KeyboardInterrupt):
+    """The process received SIGTERM; raised so that cleanup code runs.
+
+    A subclass of KeyboardInterrupt: code that stops on Ctrl-C stops on it too.
+    """
+
+    signum = 15

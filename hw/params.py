@@ -14,6 +14,7 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from hw.errors import ConfigError
 from hw.files import atomic_write_text  # noqa: F401  (re-exported for callers)
@@ -300,35 +301,40 @@ def to_toml(params: RigParams, *, comment: str | None = None,
     """TOML text of the parameters: one ``key = value  # unit`` line per field.
 
     ``extra`` adds tables (e.g. provenance, standard errors) after the keys;
-    values are numbers, strings or booleans.
+    values are numbers (NaN and inf included), strings, booleans or lists of
+    them. Every key and value goes through tomli-w, so any name (quotes,
+    backslashes, control characters) reads back with :func:`tomllib.loads`
+    to the same values.
     """
     lines = []
     if comment:
         lines += [f"# {c}" for c in comment.splitlines()]
-    lines.append(f'name = "{params.name}"')
+    lines.append(_toml_line("name", params.name))
     for key in TOML_KEYS:
         unit, meaning, _ = FIELD_INFO[key]
-        lines.append(f"{key} = {getattr(params, key)!r}  # {unit}, {meaning}")
+        lines.append(f"{_toml_line(key, getattr(params, key))}  # {unit}, {meaning}")
     for table, values in (extra or {}).items():
         lines.append("")
-        lines.append(f"[{table}]")
-        for k, v in values.items():
-            lines.append(f"{k} = {_toml_value(v)}")
+        lines.append(tomli_w.dumps({table: {k: _toml_plain(v) for k, v in values.items()}})
+                     .rstrip("\n"))
     return "\n".join(lines) + "\n"
 
 
-def _toml_value(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float, np.floating, np.integer)):
-        x = float(v)
-        if math.isfinite(x):
-            return repr(x)
-        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+def _toml_plain(v: object) -> object:
+    """numpy scalars and tuples as the Python values tomli-w writes."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (np.integer, np.floating)):
+        return v.item()
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{s}"'
+        return [_toml_plain(x) for x in v]
+    if isinstance(v, (int, float, str)):
+        return v
+    return str(v)
+
+
+def _toml_line(key: str, value: object) -> str:
+    return tomli_w.dumps({key: _toml_plain(value)}).rstrip("\n")
 
 
 def save(params: RigParams, path: str | os.PathLike, **kwargs) -> None:
@@ -371,9 +377,16 @@ def load(path: str | os.PathLike, *, base: RigParams | None = None) -> RigParams
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{path}: parameter file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a parameter file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text (UTF-8) file: byte {exc.start} cannot be "
+                          f"decoded") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
     return from_mapping(data, source=str(path), base=base)

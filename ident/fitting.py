@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -213,20 +212,30 @@ def demo_logs(n: int = 2, duration: float = 30.0, seed: int = 0) -> list[Log]:
     return synthetic.demo_logs(n, duration=duration, seed=seed)
 
 
+#: Marker kind of the demo's output folder (see :func:`hw.files.check_output_dir`).
+DEMO_KIND = "heli-ident demo"
+
+
 def demo_fit(out_dir: str | os.PathLike | None = None, *, duration: float = 30.0,
-             seed: int = 0) -> FitResult:
+             seed: int = 0, force: bool = False, progress=None) -> FitResult:
     """Make the synthetic demo logs, fit them, and (with ``out_dir``) write the results.
 
     Fits the full structure (lag, pendulum, Coulomb friction) on two 30 s logs
     of the synthetic rig, anchored on the heli 3-10 geometry. ``out_dir`` gets
-    ``fit.toml`` and a ``report/`` folder (plots, statistics JSON).
+    ``fit.toml`` and a ``report/`` folder (plots, statistics JSON), replaced
+    whole; a non-empty folder helilab did not write is refused unless ``force``.
+    ``progress`` is :attr:`ident.problem.FitConfig.progress`.
     """
     logs = demo_logs(2, duration, seed)
-    res = fit(logs, "heli_3_10", structure="lag+pendulum+coulomb")
+    res = fit(logs, "heli_3_10", problem.FitConfig(progress=progress),
+              structure="lag+pendulum+coulomb")
     if out_dir is not None:
+        from hw.files import output_dir
         from ident import report
 
-        out = Path(out_dir)
-        report.write_params(res, out / "fit.toml")
-        report.write_report(res, experiments(logs), out / "report")
+        # one folder, replaced whole: fit.toml and report/ are from the same fit
+        with output_dir(out_dir, DEMO_KIND, force=force) as tmp:
+            (tmp / "fit.toml").write_text(report.params_toml(res), encoding="utf-8")
+            (tmp / "report").mkdir()
+            report.fill_report(res, experiments(logs), tmp / "report")
     return res

@@ -1,8 +1,8 @@
 """Writing a fit: the parameter TOML and the report folder (plots, statistics JSON).
 
 Every file is written atomically and the report folder is assembled in a
-temporary sibling and renamed into place, so a failed run leaves nothing
-half-written.
+temporary sibling and renamed into place (:mod:`hw.files`), so a failed or
+interrupted run leaves the old report or the new one, never a mix.
 """
 
 from __future__ import annotations
@@ -10,13 +10,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from hw import params as hwp
+from hw.files import atomic_write_text, output_dir
 from ident import experiment as xp
 from ident import metrics
 
@@ -43,12 +42,17 @@ def to_json(data: dict) -> str:
     return json.dumps(_jsonable(data), indent=2)
 
 
-def write_params(result, path: str | os.PathLike) -> None:
-    """The fitted parameters in RigParams TOML keys plus provenance/statistics tables."""
+def params_toml(result) -> str:
+    """The fitted parameters as TOML: RigParams keys plus provenance/statistics tables."""
     tables = {k: {kk: (vv if not isinstance(vv, float) or math.isfinite(vv) else float("nan"))
                   for kk, vv in v.items()} for k, v in result.toml_tables().items()}
-    hwp.save(result.params, path, comment=f"helilab identification, structure "
-             f"{result.structure}, from {len(result.sources)} log(s)", extra=tables)
+    return hwp.to_toml(result.params, comment=f"helilab identification, structure "
+                       f"{result.structure}, from {len(result.sources)} log(s)", extra=tables)
+
+
+def write_params(result, path: str | os.PathLike) -> None:
+    """Write :func:`params_toml` to ``path`` atomically."""
+    atomic_write_text(path, params_toml(result))
 
 
 def _plot_log(ex: xp.Experiment, params, path: Path) -> None:
@@ -79,23 +83,28 @@ def _plot_log(ex: xp.Experiment, params, path: Path) -> None:
     plt.close(fig)
 
 
+def fill_report(result, exps: list[xp.Experiment], folder: Path,
+                extra: dict | None = None) -> None:
+    """Write the report's files (one plot per log, ``stats.json``) into ``folder``."""
+    for i, ex in enumerate(exps):
+        stem = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in Path(ex.name).stem)
+        _plot_log(ex, result.params, folder / f"{i:02d}_{stem}.png")
+    data = result.summary() | (extra or {})
+    (folder / "stats.json").write_text(to_json(data), encoding="utf-8")
+
+
+#: Marker kind of a fit report folder (see :func:`hw.files.check_output_dir`).
+REPORT_KIND = "heli-ident report"
+
+
 def write_report(result, exps: list[xp.Experiment], out_dir: str | os.PathLike,
-                 extra: dict | None = None) -> Path:
-    """Plots of measured vs simulated angles per log and ``stats.json``; returns the folder."""
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
-        for i, ex in enumerate(exps):
-            stem = "".join(ch if ch.isalnum() or ch in "-_." else "_"
-                           for ch in Path(ex.name).stem)
-            _plot_log(ex, result.params, tmp / f"{i:02d}_{stem}.png")
-        data = result.summary() | (extra or {})
-        (tmp / "stats.json").write_text(to_json(data))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+                 extra: dict | None = None, *, force: bool = False) -> Path:
+    """Plots of measured vs simulated angles per log and ``stats.json``; returns the folder.
+
+    The folder is built in a temporary sibling and replaces ``out_dir`` whole
+    (:func:`hw.files.output_dir`); a non-empty folder that is not a helilab
+    fit report is refused (ConfigError) unless ``force``.
+    """
+    with output_dir(out_dir, REPORT_KIND, force=force, what="report") as tmp:
+        fill_report(result, exps, tmp, extra)
+    return Path(out_dir)

@@ -34,6 +34,7 @@ import numpy as np
 
 from hw import model
 from hw.errors import ConfigError, SolverError
+from hw.files import atomic_path, check_file_target, sigterm_raises
 from hw.fmu import layout
 from hw.imu import imu_function
 from hw.native import c_compiler
@@ -393,20 +394,15 @@ def export_fmu(params: str | os.PathLike | RigParams, out: str | os.PathLike,
     out = Path(out)
     if out.suffix != ".fmu":
         raise ConfigError(f"output file must end in .fmu, got {out}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
+    check_file_target(out, "FMU")
+    # SIGTERM raises inside, so the build folder and the temporary archive are removed
+    with sigterm_raises(), tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp, "fmu")
         guid = build_tree(p, root, fmi)
-        fd, tmp_fmu = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_path(out, suffix=".tmp", what="FMU") as tmp_fmu:
             with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
                 for f in sorted(root.rglob("*")):
                     if f.is_file():
                         zf.write(f, f.relative_to(root).as_posix())
-            os.replace(tmp_fmu, out)
-        except BaseException:
-            Path(tmp_fmu).unlink(missing_ok=True)
-            raise
     return ExportResult(out, fmi, guid, model.nx_of(model.has_lag(p)), model.has_lag(p),
                         time.perf_counter() - t0)
