@@ -3,9 +3,9 @@
 Examples::
 
     heli-estimate noise R_d_higher_lambdad.mat --layout ksteinsland_task1_imu \\
-        --detrend 0.1 --plot psd.png --json noise.json
+        --detrend 0.1 --plot psd.png --json-out noise.json
     heli-estimate filter run.mat --layout ksteinsland_task3_kalman \\
-        --params heli_3_10 --plot filter.png --json filter.json
+        --params heli_3_10 --plot filter.png --json-out filter.json
 
 Exit status: 0 done, 1 the job failed (the filter diverged), 2 bad usage or
 bad input (a missing signal, a malformed log, an invalid parameter).
@@ -14,14 +14,14 @@ bad input (a missing signal, a malformed log, an invalid parameter).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from hw.errors import ConfigError, HelilabError, LogFormatError, SolverError
-from hw.files import atomic_write_text, save_figure
+from hw import cli
+from hw.errors import ConfigError, SolverError
+from hw.files import save_figure
 
 #: R of the rig's IMU in flight (5, 5), order [p_dot, e_dot, lambda_dot, p, e]:
 #: ``heli-estimate noise`` on KSteinsland task_1 R_d_higher_lambdad.mat with a
@@ -55,20 +55,25 @@ def _cmd_noise(a: argparse.Namespace) -> int:
 
     log = read_log(a.log, a.layout, required=("t",) + Y_LOG_NAMES)
     y = np.column_stack([log.signals[n] for n in Y_LOG_NAMES])
-    if a.detrend < 0:
-        raise ConfigError(f"--detrend must be >= 0 s, got {a.detrend}")
     rate_guess = noise.arrivals(y).sum() / max(log.t[-1] - log.t[0], 1e-9)
     window = int(round(a.detrend * rate_guess))
+    if a.lags >= log.n // 2:
+        raise ConfigError(f"--lags {a.lags}: the whiteness test needs fewer lags than half "
+                          f"the log's {log.n} samples")
+    if window > log.n // 2:
+        raise ConfigError(f"--detrend {a.detrend} s is {window} samples, more than half the "
+                          f"log's {log.n}; give a shorter window")
     rep = noise.noise_report(log.t, y, Y_LOG_NAMES, detrend_window=window, lags=a.lags)
-    print(f"{a.log}: {rep.n_samples} IMU samples at {rep.rate_hz:.1f} Hz"
+    out = print if not a.json else (lambda *x, **k: None)
+    out(f"{a.log}: {rep.n_samples} IMU samples at {rep.rate_hz:.1f} Hz"
           f"{f', detrended over {a.detrend} s' if window > 1 else ''}")
-    print("R (order " + ", ".join(Y_LOG_NAMES) + "):")
+    out("R (order " + ", ".join(Y_LOG_NAMES) + "):")
     for row in rep.R:
-        print("  [" + ", ".join(f"{v: .3e}" for v in row) + "]")
-    print(f"{'signal':16s} {'std':>10s} {'flatness':>9s} {'LjungBox Q':>11s} {'p':>8s} white")
+        out("  [" + ", ".join(f"{v: .3e}" for v in row) + "]")
+    out(f"{'signal':16s} {'std':>10s} {'flatness':>9s} {'LjungBox Q':>11s} {'p':>8s} white")
     for i, nm in enumerate(Y_LOG_NAMES):
         w = rep.whiteness[i]
-        print(f"{nm:16s} {np.sqrt(rep.R[i, i]):10.3e} {rep.flatness[i]:9.3f} {w.q:11.1f} "
+        out(f"{nm:16s} {np.sqrt(rep.R[i, i]):10.3e} {rep.flatness[i]:9.3f} {w.q:11.1f} "
               f"{w.p_value:8.2g} {'yes' if w.white else 'no'}")
     if a.plot:
         plt, fig, axes = _figure(len(Y_LOG_NAMES))
@@ -80,14 +85,14 @@ def _cmd_noise(a: argparse.Namespace) -> int:
         fig.tight_layout()
         save_figure(fig, Path(a.plot), dpi=110)
         plt.close(fig)
-    if a.json:
-        out = {"log": str(a.log), "layout": a.layout, "signals": list(Y_LOG_NAMES),
+    if a.json or a.json_out:
+        res = {"log": str(a.log), "layout": a.layout, "signals": list(Y_LOG_NAMES),
                "n_samples": rep.n_samples, "rate_hz": rep.rate_hz, "detrend_s": a.detrend,
                "R": rep.R.tolist(), "mean": rep.mean.tolist(),
                "flatness": rep.flatness.tolist(),
                "ljung_box": [{"q": w.q, "p_value": w.p_value, "white": w.white,
                               "frac_acf_outside": w.frac_outside} for w in rep.whiteness]}
-        atomic_write_text(a.json, json.dumps(out, indent=2) + "\n")
+        cli.emit_json(a, res)
     return 0
 
 
@@ -120,17 +125,16 @@ def _cmd_filter(a: argparse.Namespace) -> int:
     score = offline.filter_log(log, model, design, calibration=a.calibration, skip_s=a.skip,
                                compensate=not a.no_compensate)
     if not np.all(np.isfinite(score.run.x)):
-        print(f"heli-estimate: error: {a.log}: the filter diverged (non-finite estimate)",
-              file=sys.stderr)
-        return 1
-    print(f"{a.log}: {score.n} samples scored (after {a.skip} s), design {design.name}, "
+        raise SolverError(f"{a.log}: the filter diverged (non-finite estimate)", "diverged")
+    out = print if not a.json else (lambda *x, **k: None)
+    out(f"{a.log}: {score.n} samples scored (after {a.skip} s), design {design.name}, "
           f"calibration {a.calibration}")
-    print(f"{'state':12s} {'RMSE kalman':>12s} {'RMSE raw IMU':>13s} {'ratio':>7s}")
+    out(f"{'state':12s} {'RMSE kalman':>12s} {'RMSE raw IMU':>13s} {'ratio':>7s}")
     for i, nm in enumerate(offline.STATE_NAMES):
         k, r = score.rmse_kalman[i], score.rmse_raw[i]
-        print(f"{nm:12s} {k:12.4g} {r:13.4g} {k / r if r > 0 else float('nan'):7.3f}")
+        out(f"{nm:12s} {k:12.4g} {r:13.4g} {k / r if r > 0 else float('nan'):7.3f}")
     nis_mean = float(np.mean(score.run.nis / score.run.nis_dof)) if score.run.nis.size else 0.0
-    print(f"mean NIS per measured row: {nis_mean:.3f} (1 for a consistent filter)")
+    out(f"mean NIS per measured row: {nis_mean:.3f} (1 for a consistent filter)")
     if a.plot:
         plt, fig, axes = _figure(4)
         for ax, i in zip(axes, (0, 1, 2, 3), strict=True):
@@ -143,65 +147,51 @@ def _cmd_filter(a: argparse.Namespace) -> int:
         fig.tight_layout()
         save_figure(fig, Path(a.plot), dpi=110)
         plt.close(fig)
-    if a.json:
-        out = {"log": str(a.log), "layout": a.layout, "design": design.name,
+    if a.json or a.json_out:
+        res = {"log": str(a.log), "layout": a.layout, "design": design.name,
                "calibration": a.calibration, "skip_s": a.skip, "n_scored": score.n,
                "states": list(offline.STATE_NAMES),
                "rmse_kalman": score.rmse_kalman.tolist(), "rmse_raw": score.rmse_raw.tolist(),
                "measurement_bias": score.bias.tolist(), "mean_nis_per_row": nis_mean,
                "Q_diag": np.diag(model.Q).tolist(), "R": model.R.tolist()}
-        atomic_write_text(a.json, json.dumps(out, indent=2) + "\n")
+        cli.emit_json(a, res)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="heli-estimate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="heli-estimate", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
     n = sub.add_parser("noise", help="R, Welch PSD and whiteness of an IMU log")
     n.add_argument("log")
     n.add_argument("--layout", required=True, help="shipped layout name or TOML path")
-    n.add_argument("--detrend", type=float, default=0.0,
-                   help="subtract a centered moving average over this many seconds (in flight)")
-    n.add_argument("--lags", type=int, default=20, help="lags of the whiteness test")
+    n.add_argument("--detrend", type=cli.number(0.0, 600.0, unit="s"), default=0.0,
+                   help="subtract a centered moving average over this many seconds "
+                        "(in flight); 0: none")
+    n.add_argument("--lags", type=cli.count(1, 10000), default=20,
+                   help="lags of the Ljung-Box whiteness test")
     n.add_argument("--plot", help="write the PSD plot here (PNG)")
-    n.add_argument("--json", help="write the statistics here")
+
     f = sub.add_parser("filter", help="run the Kalman filter on a rig log, RMSE vs encoders")
     f.add_argument("log")
     f.add_argument("--layout", required=True, help="shipped layout name or TOML path")
     f.add_argument("--params", required=True, help="rig preset or parameter TOML (fit.toml)")
-    f.add_argument("--q", type=float, nargs=6, help="diagonal of Q per 2 ms step")
+    f.add_argument("--q", type=cli.number(0.0), nargs=6, help="diagonal of Q per 2 ms step")
     f.add_argument("--r-log", help="IMU log in flight to take R from (default: built-in R)")
     f.add_argument("--r-layout", help="layout of --r-log")
     f.add_argument("--calibration", choices=("rest", "flight", "none"), default="rest",
                    help="IMU offset from the samples at rest (default), the whole log, or none")
-    f.add_argument("--skip", type=float, default=1.0, help="seconds left out of the RMSE")
+    f.add_argument("--skip", type=cli.number(0.0, 3600.0, unit="s"), default=1.0,
+                   help="seconds left out of the RMSE at the start")
     f.add_argument("--no-compensate", action="store_true",
                    help="do not remove the head's own acceleration from the accelerometer")
     f.add_argument("--plot", help="write the estimate-vs-encoder plot here (PNG)")
-    f.add_argument("--json", help="write the RMSE figures here")
+
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    try:
-        if a.cmd == "noise":
-            return _cmd_noise(a)
-        return _cmd_filter(a)
-    except (ConfigError, LogFormatError) as exc:
-        print(f"heli-estimate: error: {exc}", file=sys.stderr)
-        return 2
-    except SolverError as exc:
-        print(f"heli-estimate: error: {exc}", file=sys.stderr)
-        return 1
-    except HelilabError as exc:
-        print(f"heli-estimate: error: {exc}", file=sys.stderr)
-        return 1
+    return cli.main("heli-estimate", build_parser(),
+                    lambda a: _cmd_noise(a) if a.cmd == "noise" else _cmd_filter(a), argv)
 
 
 if __name__ == "__main__":

@@ -40,8 +40,12 @@ class OutputError(HelilabError, OSError):
     """An output could not be written (full disk, no permission...).
 
     The message names the output that failed; nothing of the output set was
-    published (the previous version, if any, is kept).
+    published (the previous version, if any, is kept). ``errno``, ``strerror``
+    and ``filename`` (the output) are those of the OSError it stands for.
     """
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else super().__str__()
 
 
 class Terminated(KeyboardInterrupt):

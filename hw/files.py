@@ -252,8 +252,11 @@ def _output_error(exc: OSError, what: str, target: Path, tmp_map: dict[Path, Pat
             except ValueError:
                 continue
     reason = exc.strerror or str(exc)
-    return OutputError(exc.errno, f"{what} {where}: cannot write ({reason}); nothing was "
-                                  f"written, the previous output (if any) is unchanged")
+    err = OutputError(f"{what} {where}: cannot write ({reason}); nothing was written, the "
+                      f"previous output (if any) is unchanged")
+    # keep what an outer output set needs to name the final file
+    err.errno, err.strerror, err.filename = exc.errno, reason, str(where)
+    return err
 
 
 class OutputSet:
@@ -347,7 +350,7 @@ def output_set(*, force: bool = False) -> Iterator[OutputSet]:
             yield outs
             outs.publish()
         except OSError as exc:
-            err = exc if isinstance(exc, OutputError) else outs.error(exc)
+            err = outs.error(exc)
             outs.discard()
             raise err from None
         except BaseException:

@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -116,29 +117,68 @@ def save(log: Log, path: str | os.PathLike) -> None:
         raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")
 
 
-def load(path: str | os.PathLike) -> Log:
-    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row)."""
+def load(path: str | os.PathLike, *, check: bool = True, allow_glitches: bool = False) -> Log:
+    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row).
+
+    With ``check`` (default) the log passes the same validation as a rig log
+    (:func:`hw.logio.check_log`: non-finite samples, time, degrees, glitches).
+    Raises LogFormatError naming the file (and the signal and first bad sample).
+    """
     path = Path(path)
     if not path.exists():
         raise LogFormatError(f"{path}: log file not found")
+    if path.is_dir():
+        raise LogFormatError(f"{path}: is a folder, expected a log file")
     if path.suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                t = z["t"]
-                sig = {k[2:]: z[k] for k in z.files if k.startswith("s_")}
-                units = json.loads(str(z["_units"])) if "_units" in z.files else {}
-                meta = json.loads(str(z["_meta"])) if "_meta" in z.files else {}
-        except (OSError, ValueError, KeyError) as exc:
-            raise LogFormatError(f"{path}: not a helilab .npz log ({exc})") from None
-        meta["source"] = str(path)
+        log = _load_npz(path)
+    elif path.suffix == ".csv":
+        log = _load_csv(path)
+    else:
+        raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")
+    if check:
+        from hw.logio import check_log
+
+        check_log(log, allow_glitches=allow_glitches)
+    return log
+
+
+def _load_npz(path: Path) -> Log:
+    if path.stat().st_size == 0:
+        raise LogFormatError(f"{path}: empty file, not a helilab .npz log")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise LogFormatError(f"{path}: a single .npy array, not a helilab .npz log")
+            if "t" not in z.files:
+                raise LogFormatError(f"{path}: not a helilab .npz log (no time array 't'; "
+                                     f"has {sorted(z.files)})")
+            t = z["t"]
+            sig = {k[2:]: z[k] for k in z.files if k.startswith("s_")}
+            units = json.loads(str(z["_units"])) if "_units" in z.files else {}
+            meta = json.loads(str(z["_meta"])) if "_meta" in z.files else {}
+    except LogFormatError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        # numpy raises any of these on a file that is not a zip, or a truncated one
+        raise LogFormatError(f"{path}: not a readable helilab .npz log "
+                             f"({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or not isinstance(units, dict):
+        raise LogFormatError(f"{path}: not a helilab .npz log (bad _meta or _units)")
+    meta["source"] = str(path)
+    try:
         return Log(t, sig, units, meta)
-    if path.suffix == ".csv":
-        return _load_csv(path)
-    raise LogFormatError(f"{path}: unknown log format {path.suffix!r} (use .npz or .csv)")
+    except (ValueError, TypeError) as exc:
+        raise LogFormatError(f"{path}: not a helilab .npz log (arrays are not numeric "
+                             f"vectors: {exc})") from None
 
 
 def _load_csv(path: Path) -> Log:
-    lines = [ln for ln in path.read_text().splitlines() if not ln.startswith("#") and ln.strip()]
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(f"{path}: CSV log is not UTF-8 text (byte {exc.start}: "
+                             f"{exc.reason})") from None
+    lines = [ln for ln in text.splitlines() if not ln.startswith("#") and ln.strip()]
     rows = list(csv.reader(lines))
     if len(rows) < 2:
         raise LogFormatError(f"{path}: CSV log needs a header row and data rows")

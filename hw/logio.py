@@ -25,7 +25,7 @@ Layout keys (all optional but ``signals``)::
     vs0 = 7.5                 # V, added back to Vs_tilde
     rig = "heli_3_10"         # rig preset the logs come from (provenance)
     required = ["t", "p", "e", "lambda", "Vs", "Vd"]
-    voltage_limit = 100.0     # V, |command| above this is a glitch
+    voltage_limit = 90.0      # V, |command| above this is a glitch (default: from the rig)
     gap_factor = 1.5          # a time step above gap_factor * median is a gap
     [signals]                 # canonical name -> row/column index or name
     t = 0
@@ -40,6 +40,7 @@ After reading, ``Vf`` and ``Vb`` always exist when the log has voltages
 from __future__ import annotations
 
 import csv
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -50,6 +51,7 @@ import numpy as np
 
 from hw.errors import LogFormatError
 from hw.log import DEFAULT_UNITS, Log
+from hw.logcheck import DEGREE_SUSPECT_RAD, angle_problems, check_log, glitch_limit  # noqa: F401
 
 #: Signals that are angles (converted from degrees when ``angle_unit = "deg"``).
 ANGLE_SIGNALS = frozenset({"p", "e", "lambda", "p_ref", "e_ref", "lambda_ref", "p_acc",
@@ -60,11 +62,6 @@ RATE_SIGNALS = frozenset({"p_dot", "e_dot", "lambda_dot", "e_dot_ref", "p_dot_gy
                           "e_dot_gyro", "lambda_dot_gyro", "p_dot_hat", "e_dot_hat",
                           "lambda_dot_hat"})
 VOLTAGE_SIGNALS = ("Vs_tilde", "Vs", "Vd", "Vf", "Vb")
-
-#: |p| or |e| above these (rad) cannot be a rig angle: the log is in degrees.
-#: The pitch hits its stops near 1.9 rad (a real log reaches 1.84), the
-#: elevation near 1.2 rad.
-DEGREE_SUSPECT_RAD = {"p": 3.5, "e": 2.0, "p_ref": 3.5, "e_acc": 2.0, "p_acc": 3.5}
 
 LAYOUT_DIR = "layouts"
 FORMATS = ("mat", "struct", "vars", "csv")
@@ -84,7 +81,7 @@ class Layout:
     vs0: float | None = None
     rig: str | None = None
     required: tuple[str, ...] = ()
-    voltage_limit: float = 100.0
+    voltage_limit: float | None = None
     gap_factor: float = 1.5
     sign: dict[str, float] = field(default_factory=dict)
     parts: tuple[Layout, ...] = ()
@@ -103,6 +100,9 @@ def _layout_from_mapping(d: dict, source: str, *, is_part: bool = False) -> Layo
     unknown = set(d) - known
     if unknown:
         raise err(f"has unknown key(s) {sorted(unknown)}")
+    if "part" in d and not (isinstance(d["part"], list)
+                            and all(isinstance(x, dict) for x in d["part"])):
+        raise err("part must be [[part]] tables")
     # a part inherits the run-wide keys (units, vs0, sign...) unless it sets its own
     inherit = {k: v for k, v in d.items() if k not in ("part", "signals", "required", "name")}
     parts = tuple(_layout_from_mapping(inherit | p, f"{source} [[part]] {i}", is_part=True)
@@ -115,6 +115,29 @@ def _layout_from_mapping(d: dict, source: str, *, is_part: bool = False) -> Layo
     for k, v in signals.items():
         if isinstance(v, bool) or not isinstance(v, (int, str)):
             raise err(f"signal {k!r} must map to a row index or a name, got {v!r}")
+    for k, v in signals.items():
+        if isinstance(v, int) and v < 0:
+            raise err(f"signal {k!r}: row/column index must be >= 0, got {v}")
+    for key in ("name", "variable", "rig", "description"):
+        if key in d and not isinstance(d[key], str):
+            raise err(f"{key} must be a string, got {d[key]!r}")
+    if "rig" in d:
+        from hw.params import PRESETS
+
+        if d["rig"] not in PRESETS:
+            raise err(f"rig must be one of {PRESETS}, got {d['rig']!r}")
+    for key, lo in (("voltage_limit", 0.0), ("gap_factor", 1.0), ("vs0", None)):
+        if key in d:
+            v = d[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise err(f"{key} must be a finite number, got {v!r}")
+            if lo is not None and not v > lo:
+                raise err(f"{key} must be > {lo:g}, got {v!r}")
+    if "sign" in d and not isinstance(d["sign"], dict):
+        raise err(f"sign must be a table ([sign] with name = 1 or -1), got {d['sign']!r}")
+    if "required" in d and not (isinstance(d["required"], list)
+                                and all(isinstance(x, str) for x in d["required"])):
+        raise err(f"required must be a list of signal names, got {d['required']!r}")
     fmt = d.get("format", "mat")
     if fmt not in FORMATS:
         raise err(f"format must be one of {FORMATS}, got {fmt!r}")
@@ -133,14 +156,16 @@ def _layout_from_mapping(d: dict, source: str, *, is_part: bool = False) -> Layo
         raise err("logs Vs_tilde = Vs - Vs0 but gives no vs0 (V) to add back")
     sign = d.get("sign", {})
     for k, v in sign.items():
-        if v not in (1, -1):
+        if isinstance(v, bool) or v not in (1, -1):
             raise err(f"sign of {k!r} must be 1 or -1, got {v!r}")
     req = tuple(d.get("required", ()))
     return Layout(name=str(d.get("name", Path(source).stem)), signals=dict(signals),
                   format=fmt, variable=d.get("variable"), orientation=orient,
                   angle_unit=unit, sum_voltage=sumv,
                   vs0=None if vs0 is None else float(vs0), rig=d.get("rig"),
-                  required=req, voltage_limit=float(d.get("voltage_limit", 100.0)),
+                  required=req,
+                  voltage_limit=(None if d.get("voltage_limit") is None
+                                 else float(d["voltage_limit"])),
                   gap_factor=float(d.get("gap_factor", 1.5)),
                   sign={k: float(v) for k, v in sign.items()}, parts=parts,
                   description=str(d.get("description", "")), source=source)
@@ -163,14 +188,27 @@ def load_layout(spec: str | os.PathLike | Layout) -> Layout:
         if not shipped.is_file():
             raise LogFormatError(f"{s}: layout not found (neither a file nor one of "
                                  f"{shipped_layouts()})")
-        text, source = shipped.read_text(), f"layout:{s}"
+        text, source = shipped.read_text(encoding="utf-8"), f"layout:{s}"
     else:
-        text, source = path.read_text(), str(path)
+        text, source = read_text(path, "layout"), str(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise LogFormatError(f"{source}: layout is not valid TOML ({exc})") from None
     return _layout_from_mapping(data, source)
+
+
+def read_text(path: Path, what: str) -> str:
+    """A text file's content; LogFormatError for a folder, non-UTF-8 bytes, no access."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise LogFormatError(f"{path}: {what} is a folder, expected a file") from None
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(f"{path}: {what} is not UTF-8 text (byte {exc.start}: "
+                             f"{exc.reason})") from None
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot read the {what} ({exc.strerror})") from None
 
 
 # --- raw reading ----------------------------------------------------------------------
@@ -201,6 +239,8 @@ def _read_raw(path: Path, lay: Layout) -> tuple[dict[str, np.ndarray], list[str]
     problems: list[str] = []
     if not path.exists():
         raise LogFormatError(f"{path}: log file not found")
+    if path.is_dir():
+        raise LogFormatError(f"{path}: is a folder, expected a log file")
     out: dict[str, np.ndarray] = {}
     if lay.format == "csv":
         names, cols = _read_csv(path)
@@ -281,7 +321,8 @@ def _read_struct(path: Path, var, lay: Layout):
 
 
 def _read_csv(path: Path) -> tuple[list[str], list[np.ndarray]]:
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    lines = [ln for ln in read_text(path, "CSV log").splitlines()
+             if ln.strip() and not ln.startswith("#")]
     rows = list(csv.reader(lines))
     if len(rows) < 2:
         raise LogFormatError(f"{path}: CSV needs a header row and data rows")
@@ -391,28 +432,20 @@ def validate(sig: dict[str, np.ndarray], lay: Layout, src: str,
                                 f"{i} (t = {t[i]!r}; sample time {med:.6g} s; "
                                 f"{int(gap.sum())} gaps)")
     if lay.angle_unit == "rad":
-        for k, lim in DEGREE_SUSPECT_RAD.items():
-            v = sig.get(k)
-            if v is None or not np.isfinite(v).any():
-                continue
-            big = np.abs(np.nan_to_num(v)) > lim
-            if big.any():
-                i = _first(big)
-                problems.append(f"{src}: signal {k!r}: {v[i]:.4g} at sample {i} looks like "
-                                f"degrees, but the layout says rad (|{k}| <= {lim} rad "
-                                f"on a rig); set angle_unit = \"deg\"")
+        problems += angle_problems(sig, src)
     glitch = None
+    limit = glitch_limit(lay)
     for k in VOLTAGE_SIGNALS:
         v = sig.get(k)
         if v is None:
             continue
-        g = np.abs(np.nan_to_num(v)) > lay.voltage_limit
+        g = np.abs(np.nan_to_num(v)) > limit
         if g.any():
             glitch = g if glitch is None else glitch | g
             if not allow_glitches:
                 i = _first(g)
                 problems.append(f"{src}: signal {k!r}: voltage glitch {v[i]:.4g} V at sample "
-                                f"{i} (|V| > {lay.voltage_limit} V; {int(g.sum())} samples); "
+                                f"{i} (|V| > {limit:g} V; {int(g.sum())} samples); "
                                 f"pass allow_glitches to fit around them")
     return problems, glitch
 

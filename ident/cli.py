@@ -18,18 +18,17 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from hw import logio
+import numpy as np
+
+from hw import cli, logio
 from hw import params as hwp
 from hw.errors import ConfigError, LogFormatError, SolverError
+from hw.files import check_file_target, check_output_dir, output_set
 from hw.log import load as load_native
 from ident import experiment as xp
-from ident import fitting, problem, report
+from ident import fitting, problem, report, trust
 
 EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
-
-
-def _err(msg: str) -> None:
-    print(f"heli-ident: error: {msg}", file=sys.stderr)
 
 
 def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
@@ -39,22 +38,12 @@ def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
             if Path(p).suffix not in (".npz", ".csv"):
                 raise LogFormatError(f"{p}: a rig log needs --layout (a shipped name such as "
                                      f"{logio.shipped_layouts()[0]} or a TOML file)")
-            logs.append(load_native(p))
+            logs.append(load_native(p, allow_glitches=allow_glitches))
         else:
             # files of one run joined by time are given as a+b
             parts = p.split("+") if "+" in p and not Path(p).exists() else p
             logs.append(logio.read_log(parts, layout, allow_glitches=allow_glitches))
     return logs
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
 
 
 def _parse_free(text: str | None) -> tuple[str, ...] | None:
@@ -76,11 +65,18 @@ def _bounds(items: list[str]) -> dict[str, tuple[float, float]]:
 
 
 def _cmd_fit(a) -> int:
-    def say(s: str) -> None:
-        print(s, file=sys.stderr, flush=True)
-
+    say = cli.Progress.for_args("heli-ident", a, steps_per_stage=a.max_iter)
+    # refuse a bad output path before the work, not after it
+    check_file_target(a.out, "--out")
+    if a.report:
+        check_output_dir(a.report, report.REPORT_KIND, force=a.force, what="--report")
     logs = _read(a.logs, a.layout, a.allow_glitches)
-    rig = hwp.resolve(a.rig)
+    rig = hwp.resolve(a.rig or _layout_rig(a.layout, logs))
+    unexcited = trust.excitation_problems(logs)
+    if unexcited:
+        raise SolverError(f"nothing to identify: {unexcited[0]}"
+                          + (f" (and {len(unexcited) - 1} more log(s))"
+                             if len(unexcited) > 1 else ""), "unexcited")
     offset_ref = None
     if a.offset_ref:
         imu_logs = _read(a.offset_ref, a.offset_layout or a.layout, False)
@@ -100,15 +96,25 @@ def _cmd_fit(a) -> int:
         cfg = replace(cfg, free=free)
     structure = None if free is not None else a.structure
     res = fitting.fit(logs, rig, cfg, structure=structure)
-    report.write_params(res, a.out)
-    if a.report:
-        report.write_report(res, fitting.experiments(logs, a.max_travel_rate), a.report)
+    doubts = trust.result_problems(res)
+    if getattr(a, "accept_unconverged", False):
+        doubts = [d for d in doubts if "without converging" not in d]
+    if doubts:
+        raise SolverError("the fit cannot be trusted, nothing written: " + "; ".join(doubts),
+                          "untrusted")
+    with output_set(force=a.force) as outs:
+        outs.file(a.out, "--out").write_text(report.params_toml(res), encoding="utf-8")
+        if a.report:
+            report.fill_report(res, fitting.experiments(logs, a.max_travel_rate),
+                               outs.folder(a.report, report.REPORT_KIND, "--report"))
     summ = res.summary()
-    if a.json:
-        print(report.to_json(summ))
-    else:
+    say.done("fit done")
+    if a.json or a.json_out:
+        cli.emit_json(a, summ, report.to_json(summ))
+    if not a.json:
         print(f"structure {res.structure}: {len(res.sources)} log(s), "
-              f"{res.solution.iterations} iterations, {res.solution.seconds:.1f} s")
+              f"{res.solution.iterations} iterations (last stage), "
+              f"{say.elapsed:.1f} s wall time")
         for p in res.stats.params:
             print(f"  {p.name:9s} = {p.value:11.5g}  +- {p.std_err:9.3g}   95 % CI "
                   f"[{p.ci_low:.5g}, {p.ci_high:.5g}]")
@@ -123,18 +129,41 @@ def _cmd_fit(a) -> int:
     return 0
 
 
+def _layout_rig(layout: str | None, logs: list) -> str:
+    """The rig the layout (or the logs' provenance) names; heli_3_10 otherwise."""
+    if layout is not None:
+        rig = logio.load_layout(layout).rig
+        if rig:
+            return rig
+    for lg in logs:
+        if lg.meta.get("rig") in hwp.PRESETS:
+            return str(lg.meta["rig"])
+    return "heli_3_10"
+
+
 def _fmt(v) -> str:
     return "/".join(f"{x:.0f}" for x in v) + " % (p/e/lambda)"
 
 
 def _cmd_validate(a) -> int:
-    params = hwp.load(a.params)
+    params = hwp.resolve(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
     ref = hwp.resolve(a.reference)
     out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
-    if a.json:
-        print(report.to_json(out))
-        return 0
+    empty = [m["log"] for m in out["logs"] if m["n_windows"] == 0]
+    if empty:
+        raise LogFormatError(f"{empty[0]}: no 0.5 s windows of flight to score the "
+                             f"prediction on (the log is too short or the rig never flew)")
+    bad = [m["log"] for m in out["logs"]
+           if not all(np.isfinite(m[k][c]) for k in ("free_run", "ahead_change")
+                      for c in ("p", "e"))]
+    if bad:
+        raise SolverError(f"{bad[0]}: fit % of p or e is not finite (the model's prediction "
+                          f"diverges on this log, or the log does not move)", "nan")
+    if a.json or a.json_out:
+        cli.emit_json(a, out, report.to_json(out))
+        if a.json:
+            return 0
     print(f"fit % on {len(logs)} held-out log(s): {a.params} vs {ref.name} (Table 1)")
     print(f"{'log':34s} {'0.5 s change p/e/l':>22s} {'table 1':>16s} {'free run p/e/l':>18s}")
     for mine, theirs in zip(out["logs"], out["reference_logs"], strict=True):
@@ -153,40 +182,46 @@ def _tri(d: dict) -> str:
 
 
 def _cmd_demo(a) -> int:
-    res = fitting.demo_fit(a.out)
-    if a.json:
-        print(report.to_json(res.summary()))
-    else:
-        print(f"demo fit written to {a.out}/ (fit.toml, report/)")
+    check_output_dir(a.out, fitting.DEMO_KIND, force=a.force)
+    say = cli.Progress.for_args("heli-ident", a, steps_per_stage=problem.FitConfig.max_iter)
+    say("making two 30 s synthetic rig logs")
+    res = fitting.demo_fit(a.out, force=a.force, progress=say)
+    say.done(f"demo fit written to {a.out}/ (fit.toml, report/)")
+    if a.json or a.json_out:
+        summ = res.summary()
+        cli.emit_json(a, summ, report.to_json(summ))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-ident", description=__doc__.split("\n")[0],
-                                 epilog="examples:" + EXAMPLES,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+                                 epilog="examples:" + EXAMPLES)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    f = sub.add_parser("fit", help="fit parameters to logs", epilog="example:" + EXAMPLES,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    f = sub.add_parser("fit", help="fit parameters to logs", epilog="example:" + EXAMPLES)
     f.add_argument("logs", nargs="+", help="log files (.mat/.csv with --layout, or .npz)")
     f.add_argument("--layout", help="layout: shipped name or TOML path")
-    f.add_argument("--rig", default="heli_3_10", help="preset or TOML anchoring the geometry")
+    f.add_argument("--rig", help="preset or TOML anchoring the geometry (default: the rig "
+                   "the layout names, else heli_3_10)")
     f.add_argument("--out", required=True, help="parameter TOML to write")
     f.add_argument("--report", help="folder for plots and stats.json")
-    f.add_argument("--structure", default="lag+pendulum", choices=list(fitting.STRUCTURES))
+    f.add_argument("--structure", default="lag+pendulum", choices=list(fitting.STRUCTURES),
+                   help="model terms to fit")
     f.add_argument("--free", help="comma-separated free parameters (overrides --structure)")
     f.add_argument("--bound", action="append", default=[], help="NAME=LOW:HIGH (repeatable)")
-    f.add_argument("--segment", type=float, default=2.0, help="shooting segment length, s")
-    f.add_argument("--max-iter", type=int, default=60)
+    f.add_argument("--segment", type=cli.positive(60.0, "s"), default=2.0,
+                   help="shooting segment length, s")
+    f.add_argument("--max-iter", type=cli.count(1, 10000), default=60,
+                   help="Gauss-Newton iterations per stage; a fit that reaches it fails")
     f.add_argument("--no-hover", action="store_true", help="drop the hover-voltage reference")
     f.add_argument("--offset-ref", nargs="+", help="IMU log(s) whose accelerometer pins e_offset")
     f.add_argument("--offset-layout", help="layout of the --offset-ref logs")
-    f.add_argument("--offset-sigma", type=float, default=0.02, help="std of that reference, rad")
+    f.add_argument("--offset-sigma", type=cli.positive(1.0, "rad"), default=0.02,
+                   help="std of that reference, rad")
     f.add_argument("--allow-glitches", action="store_true",
                    help="fit around voltage glitches instead of rejecting the log")
-    f.add_argument("--max-travel-rate", type=_positive, metavar="RAD_S",
+    f.add_argument("--max-travel-rate", type=cli.positive(unit="rad/s"), metavar="RAD_S",
                    help="do not fit samples where the arm turns faster (a spun-up rig)")
-    f.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    cli.add_force(f)
     f.set_defaults(func=_cmd_fit)
     v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
     v.add_argument("logs", nargs="+")
@@ -194,31 +229,18 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--layout")
     v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
     v.add_argument("--allow-glitches", action="store_true")
-    v.add_argument("--max-travel-rate", type=_positive, metavar="RAD_S",
+    v.add_argument("--max-travel-rate", type=cli.positive(unit="rad/s"), metavar="RAD_S",
                    help="score only where the arm turns slower")
-    v.add_argument("--json", action="store_true")
     v.set_defaults(func=_cmd_validate)
     d = sub.add_parser("demo", help="fit the built-in synthetic demo logs")
-    d.add_argument("--out", default="demo_fit")
-    d.add_argument("--json", action="store_true")
+    d.add_argument("--out", default="demo_fit", help="output folder")
+    cli.add_force(d)
     d.set_defaults(func=_cmd_demo)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-    try:
-        return a.func(a)
-    except (LogFormatError, ConfigError) as exc:
-        _err(str(exc))
-        return 2
-    except SolverError as exc:
-        _err(f"fit failed: {exc}")
-        return 1
+    return cli.main("heli-ident", build_parser(), lambda a: a.func(a), argv)
 
 
 if __name__ == "__main__":

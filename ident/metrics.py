@@ -140,7 +140,10 @@ def pooled_fit(params: RigParams, exps: list[xp.Experiment], horizon_s: float = 
     y0 = np.vstack([p[0] for p in parts])
     y1 = np.vstack([p[1] for p in parts])
     yh = np.vstack([p[2] for p in parts])
-    fr = np.nanmean([log_fit(params, ex, horizon_s, every_s).free_run for ex in exps], axis=0)
+    fr = np.array([log_fit(params, ex, horizon_s, every_s).free_run for ex in exps])
+    fr = np.nanmean(fr, axis=0) if np.isfinite(fr).any(axis=0).all() else np.full(3, np.nan)
+    if y0.shape[0] < 2:  # no windows to score (logs too short, or never in flight)
+        return LogFit("pooled", fr, np.full(3, np.nan), np.full(3, np.nan), int(y0.shape[0]))
     return LogFit("pooled", fr, nrmse_fit(y1, yh), nrmse_fit(y1 - y0, yh - y0), int(y0.shape[0]))
 
 
@@ -157,5 +160,6 @@ def hover_check(params: RigParams, exps: list[xp.Experiment]) -> dict:
     vs, e, p, rate = pts.T
     mod = params.hover_vs(e, p, rate)
     meas, m = float(vs.mean()), float(mod.mean())
-    return {"measured_V": meas, "model_V": m, "rel_error": (m - meas) / meas,
+    rel = (m - meas) / meas if meas != 0 else float("nan")  # no thrust: nothing to compare
+    return {"measured_V": meas, "model_V": m, "rel_error": rel,
             "n_windows": int(pts.shape[0])}

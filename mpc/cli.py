@@ -4,98 +4,106 @@ Example::
 
     heli-compare --params fit.toml --scenarios all --out runs/compare --json
 
-Both controllers are designed on ``--design`` (default: the report's Table 1);
-``--params`` is the other parameter set (the identified rig) used as the
-plant of the mismatch scenarios; without it, a documented perturbation of
-the design (:func:`mpc.scenarios.perturbed`) stands in. Writes
-``metrics.md``, ``metrics.json``, one ``<scenario>.png`` per scenario and
-``index.html`` into ``--out``; ``--json`` also prints the JSON to stdout.
-Exit 0 ok, 1 a run failed, 2 bad usage or input.
+Both controllers are designed on ``--design`` (default: the report's Table 1).
+``--params`` is the plant, as in ``heli-sim``: the parameters of the simulated
+rig (e.g. the identified one). The scenarios marked "design plant" run on the
+design itself (the nominal case); the mismatch scenarios run on ``--params``,
+or without it on a documented perturbation of the design
+(:func:`mpc.scenarios.perturbed`). Writes ``metrics.md``, ``metrics.json``,
+one ``<scenario>.png`` per scenario and ``index.html`` into ``--out`` (built
+whole in a temporary folder, then renamed into place), and prints the checks
+table at the end.
+
+Exit 0 every check met, 1 a check NOT MET or a run failed (the outputs are
+still written), 2 bad usage or input.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
-from pathlib import Path
 
+from hw import cli
 from hw import params as hparams
-from hw.errors import ConfigError, HelilabError
+from hw.files import check_output_dir, output_dir
 from mpc import scenarios as S
 from mpc.compare import run_all
-from mpc.design import MpcConfig
-from mpc.report import write_all
+from mpc.design import MpcConfig, check_config
+from mpc.report import check, checks_table, write_all
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="heli-compare", description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="heli-compare", description=__doc__)
     ap.add_argument("--params", default=None,
-                    help="parameter TOML (or preset) of the mismatched plant, e.g. the "
-                         "identified rig; default: the design perturbed")
+                    help=cli.PARAMS_HELP + " of the mismatch scenarios; default: the "
+                         "design perturbed")
     ap.add_argument("--design", default="report_2019",
                     help="parameters both controllers are designed on (preset or TOML)")
     ap.add_argument("--scenarios", default="all",
                     help=f"'all' or a comma-separated list of: {', '.join(S.SCENARIOS)}")
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--json", action="store_true", help="print the metrics JSON to stdout")
-    ap.add_argument("--p-max", type=float, default=MpcConfig.p_max,
+    ap.add_argument("--p-max", type=cli.positive(1.5, "rad"), default=MpcConfig.p_max,
                     help="soft pitch limit of the MPC (and travel-loop saturation), rad")
-    ap.add_argument("--block", type=int, default=MpcConfig.block,
+    ap.add_argument("--block", type=cli.count(1, 500), default=MpcConfig.block,
                     help="MPC move-blocking length, loop steps of 2 ms")
-    ap.add_argument("--n-blocks", type=int, default=MpcConfig.n_blocks,
+    ap.add_argument("--n-blocks", type=cli.count(1, 1_000_000), default=MpcConfig.n_blocks,
                     help="MPC number of blocks (horizon = block x n-blocks x 2 ms)")
-    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    cli.add_force(ap)
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = _parser()
-    try:
-        args = ap.parse_args(argv)
-    except SystemExit as exc:  # argparse: --help is 0, usage errors are 2
-        return int(exc.code or 0)
-    try:
-        design = hparams.resolve(args.design)
-        other = hparams.resolve(args.params) if args.params else S.perturbed(design)
-        scs = S.select(args.scenarios)
-        cfg = MpcConfig(p_max=args.p_max, block=args.block, n_blocks=args.n_blocks)
-        from mpc.design import check_config
+def condensed_bytes(n_blocks: int) -> float:
+    """Memory of the MPC's condensed prediction matrices, B (an upper estimate).
 
-        check_config(cfg)
-    except ConfigError as exc:
-        print(f"heli-compare: {exc}", file=sys.stderr)
-        return 2
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        print(f"heli-compare: --out {out} exists and is not a folder", file=sys.stderr)
-        return 2
+    :class:`mpc.qp.CondensedQp` holds two (N+1, nc, 2N) float64 arrays (phi/gam
+    and their elevation twins) with nc <= 8 states: 2 * 8 * (N+1) * nc * 2N B.
+    """
+    return 2.0 * 8 * (n_blocks + 1) * 8 * 2 * n_blocks
+
+
+def _run(args) -> int:
+    design = hparams.resolve(args.design)
+    other = hparams.resolve(args.params) if args.params else S.perturbed(design)
+    scs = S.select(args.scenarios)
+    cli.refuse_if_too_big(f"--n-blocks {args.n_blocks}", condensed_bytes(args.n_blocks))
+    cfg = MpcConfig(p_max=args.p_max, block=args.block, n_blocks=args.n_blocks)
+    check_config(cfg)
+    out = check_output_dir(args.out, KIND, force=args.force)
+    prog = cli.Progress.for_args("heli-compare", args)
 
     def progress(i, n, name):
-        if not args.quiet:
-            print(f"[{i + 1}/{n}] {name}", file=sys.stderr, flush=True)
+        prog.step(i, n, text=name)
 
-    try:
-        results = run_all(scs, design, other, cfg, progress=progress)
-        meta = {"design": design.name, "other_plant": other.name,
-                "mpc": f"{cfg.n_blocks} blocks x {cfg.block} steps of {cfg.dt * 1e3:g} ms "
-                       f"(horizon {cfg.horizon:g} s), p_max {cfg.p_max:g} rad, "
-                       f"soft weight {cfg.soft_weight:g}",
-                "machine": f"{platform.machine()} {platform.python_version()}",
-                "timing": "wall clock of each MPC step on this machine, shared CPU"}
-        data = write_all(results, out, meta, cfg.p_max)
-    except (HelilabError, OSError) as exc:
-        print(f"heli-compare: failed: {exc}", file=sys.stderr)
+    results = run_all(scs, design, other, cfg, progress=progress)
+    meta = {"design": design.name, "other_plant": other.name,
+            "mpc": f"{cfg.n_blocks} blocks x {cfg.block} steps of {cfg.dt * 1e3:g} ms "
+                   f"(horizon {cfg.horizon:g} s), p_max {cfg.p_max:g} rad, "
+                   f"soft weight {cfg.soft_weight:g}",
+            "machine": f"{platform.machine()} {platform.python_version()}",
+            "timing": "wall clock of each MPC step on this machine, shared CPU"}
+    with output_dir(out, KIND, force=args.force) as tmp:
+        data = write_all(results, tmp, meta, cfg.p_max)
+    failed = [r.scenario.name for r in results if check(r) and not check(r)["ok"]]
+    prog.done(f"wrote {args.out}/ (metrics.md, metrics.json, index.html, "
+              f"{sum(not r.skipped for r in results)} plots)")
+    if args.json or args.json_out:
+        cli.emit_json(args, data)
+    if not args.json:
+        print("\n".join(checks_table(results)))
+    if failed:
+        print(f"heli-compare: NOT MET: {', '.join(failed)} (see the checks table)",
+              file=sys.stderr)
         return 1
-    if args.json:
-        print(json.dumps(data, indent=2))
-    elif not args.quiet:
-        print(f"wrote {out}/metrics.md, metrics.json, index.html and "
-              f"{sum(not r.skipped for r in results)} plots", file=sys.stderr)
     return 0
+
+
+#: Marker kind of the comparison's output folder.
+KIND = "heli-compare"
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli.main("heli-compare", _parser(), _run, argv)
 
 
 if __name__ == "__main__":

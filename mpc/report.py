@@ -27,22 +27,50 @@ def _num(v) -> float | None:
 
 
 def check(r: ScenarioResult) -> dict:
-    """What the issue asks the comparison to show, for one scenario.
+    """What the comparison claims, for one scenario, and whether it holds.
 
-    Scenarios meant to drive a limit: the MPC's primary IAE is below the LQR's
-    and the MPC's pitch stays within SOFT_MARGIN of its soft limit. The others:
-    the two primary IAEs agree within AGREE_REL.
+    Scenarios meant to drive a limit ("active"): the MPC's primary IAE is
+    below the LQR's and the MPC's pitch stays within SOFT_MARGIN of its soft
+    limit. The others ("inactive"): the MPC does no worse than the LQR, its
+    primary IAE at most AGREE_REL above the LQR's (within AGREE_REL they
+    agree; further below, the MPC is better, which is not a failure).
+    ``verdict`` says it in words with the numbers it rests on.
     """
     if r.skipped:
         return {}
     ratio = r.primary_iae(MPC) / r.primary_iae(LQR)
+    pct = abs(ratio - 1.0) * 100
     if r.scenario.expect_active:
         beats = ratio < 1.0
-        within = r.metrics[MPC].p_violation <= SOFT_MARGIN
+        excess = r.metrics[MPC].p_violation
+        within = excess <= SOFT_MARGIN
+        verdict = (f"MPC IAE {pct:.1f} % {'below' if beats else 'ABOVE'} the LQR's; MPC pitch "
+                   + (f"within {SOFT_MARGIN} rad of its limit" if within else
+                      f"BEYOND its limit by {excess:.3f} rad (> {SOFT_MARGIN})"))
         return {"kind": "active", "mpc_beats_lqr": beats, "pitch_within_margin": within,
-                "ok": bool(beats and within), "iae_ratio": ratio}
+                "ok": bool(beats and within), "iae_ratio": ratio, "verdict": verdict}
     agree = abs(ratio - 1.0) <= AGREE_REL
-    return {"kind": "inactive", "agree": agree, "ok": bool(agree), "iae_ratio": ratio}
+    ok = ratio <= 1.0 + AGREE_REL
+    if agree:
+        verdict = f"agree: MPC IAE within {AGREE_REL:.0%} of the LQR's ({ratio - 1:+.1%})"
+    elif ok:
+        verdict = f"MPC better: IAE {pct:.1f} % below the LQR's"
+    else:
+        verdict = f"MPC WORSE: IAE {pct:.1f} % above the LQR's (> {AGREE_REL:.0%})"
+    return {"kind": "inactive", "agree": agree, "ok": bool(ok), "iae_ratio": ratio,
+            "verdict": verdict}
+
+
+def checks_table(results: list[ScenarioResult]) -> list[str]:
+    """The checks of :func:`check` as Markdown table lines (heading included)."""
+    lines = [f"## Checks (soft margin {SOFT_MARGIN} rad, agreement {AGREE_REL:.0%})", "",
+             "| scenario | kind | IAE MPC / LQR | result |", "|---|---|---|---|"]
+    for r in results:
+        c = check(r)
+        if c:
+            lines.append(f"| {r.scenario.name} | {c['kind']} | {c['iae_ratio']:.3f} | "
+                         f"{'ok' if c['ok'] else 'NOT MET'}: {c['verdict']} |")
+    return lines
 
 
 def to_json(results: list[ScenarioResult], meta: dict) -> dict:
@@ -95,19 +123,7 @@ def to_markdown(results: list[ScenarioResult], meta: dict) -> str:
                 f"{_f(m.ss_error)} | {_f(m.sat_time, '{:.3f}')} | {_f(m.max_abs_p, '{:.3f}')} | "
                 f"{_f(m.p_violation, '{:.3f}')} | {_f(m.e_violation, '{:.3f}')} | "
                 f"{_f(m.effort, '{:.2f}')} |")
-    lines += ["", f"## Checks (soft margin {SOFT_MARGIN} rad, agreement {AGREE_REL:.0%})", "",
-              "| scenario | kind | IAE MPC / LQR | result |", "|---|---|---|---|"]
-    for r in results:
-        c = check(r)
-        if not c:
-            continue
-        if c["kind"] == "active":
-            what = (f"MPC {'beats' if c['mpc_beats_lqr'] else 'does not beat'} LQR, pitch "
-                    f"{'within' if c['pitch_within_margin'] else 'BEYOND'} margin")
-        else:
-            what = "agree" if c["agree"] else "DIFFER"
-        lines.append(f"| {r.scenario.name} | {c['kind']} | {c['iae_ratio']:.3f} | "
-                     f"{'ok' if c['ok'] else 'NOT MET'}: {what} |")
+    lines += ["", *checks_table(results)]
     lines += ["", "## MPC step time (update + solve + read, wall clock)", "",
               "| scenario | " + " | ".join(TIMING_KEYS) + " |",
               "|---|" + "---|" * len(TIMING_KEYS)]

@@ -6,7 +6,10 @@ Example::
              --design report_2019 --duration 15 --out runs/lqri-step
 
 writes ``runs/lqri-step/log.npz`` (or ``.csv`` with ``--format csv``), a PNG
-plot and ``summary.json``. Exit 0 ok, 1 the run failed, 2 bad usage or input.
+plot and ``summary.json``, built whole in a temporary folder and renamed into
+place. ``--params`` is the plant (as in ``heli-compare``), ``--design`` what
+the controller is designed on. Exit 0 ok, 1 the run failed, 2 bad usage or
+input.
 """
 
 from __future__ import annotations
@@ -14,17 +17,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from hw import cli, sim
 from hw import log as hlog
 from hw import params as hparams
 from hw import references as R
-from hw import sim
-from hw.errors import ConfigError, HelilabError
-from hw.files import atomic_write_text, save_figure
+from hw.errors import ConfigError, SolverError
+from hw.files import check_output_dir, output_dir, save_figure
 from mpc import baseline, metrics
 from mpc.controller import MpcController
 from mpc.design import MpcConfig
@@ -111,78 +113,77 @@ def plot(log: hlog.Log, path: Path, title: str) -> None:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="heli-sim", description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="example:\n  heli-sim --controller lqri --scenario pitch-step "
                "--params fit.toml --design report_2019 --out runs/step")
     ap.add_argument("--controller", choices=CONTROLLERS, default="lqri")
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="pitch-step")
-    ap.add_argument("--params", default="report_2019",
-                    help="plant parameters: a preset name or a TOML file (default report_2019)")
+    ap.add_argument("--params", default="report_2019", help=cli.PARAMS_HELP)
     ap.add_argument("--design", default=None,
                     help="parameters the controller is designed on (default: --params)")
     ap.add_argument("--estimator", choices=ESTIMATORS, default="encoders")
-    ap.add_argument("--duration", type=float, default=15.0, help="seconds (default 15)")
-    ap.add_argument("--controller-dt", type=float, default=sim.PLANT_DT)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=cli.positive(MAX_DURATION, "s"), default=15.0,
+                    help="simulated time, s")
+    ap.add_argument("--controller-dt", type=cli.positive(0.1, "s"), default=sim.PLANT_DT,
+                    help="controller sample time, s (a multiple of the plant's "
+                         f"{sim.PLANT_DT * 1e3:g} ms)")
+    ap.add_argument("--seed", type=cli.count(0), default=0, help="noise seed")
     ap.add_argument("--format", choices=("npz", "csv"), default="npz")
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--json", action="store_true", help="print the summary as JSON")
+    cli.add_force(ap)
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
-    try:
-        args = ap.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    try:
-        plant = hparams.resolve(args.params)
-        design = hparams.resolve(args.design) if args.design else plant
-        ctrl = make_controller(args.controller, design, args.controller_dt)
-        estimator = imu = None
-        if args.estimator != "encoders":
-            from estimation.factory import make_estimator
+#: Longest run heli-sim accepts, s: an hour of 2 ms steps is 1.8e6 samples (~0.5 GB of
+#: log); the rig's own runs last minutes.
+MAX_DURATION = 3600.0
+#: Marker kind of a run's output folder.
+KIND = "heli-sim run"
 
-            estimator, imu = make_estimator(args.estimator, design, seed=args.seed)
+
+def _run(args) -> int:
+    plant = hparams.resolve(args.params)
+    design = hparams.resolve(args.design) if args.design else plant
+    if args.controller.startswith("travel") != (args.scenario == "travel-step"):
+        raise ConfigError("travel-step goes with travel-lqr or travel-mpc, and only them")
+    out = check_output_dir(args.out, KIND, force=args.force)
+    ctrl = make_controller(args.controller, design, args.controller_dt)
+    estimator = imu = None
+    if args.estimator != "encoders":
+        from estimation.factory import make_estimator
+
+        estimator, imu = make_estimator(args.estimator, design, seed=args.seed)
+    try:
         cfg = sim.RunConfig(duration=args.duration, references=SCENARIOS[args.scenario](),
                             e0=-plant.e_offset,  # start at hover: true elevation 0
                             seed=args.seed, name=args.scenario)
-    except (HelilabError, ValueError) as exc:
-        print(f"heli-sim: error: {exc}", file=sys.stderr)
-        return 2
-    if args.controller.startswith("travel") != (args.scenario == "travel-step"):
-        print("heli-sim: error: travel-step goes with travel-lqr or travel-mpc, and only them",
-              file=sys.stderr)
-        return 2
-    try:
-        log = sim.run(plant, ctrl, cfg, estimator=estimator, imu=imu)
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        summary = {"controller": args.controller, "scenario": args.scenario,
-                   "estimator": args.estimator, "plant": plant.name, "design": design.name,
-                   **summarize(log, plant, travel=args.controller.startswith("travel"))}
-        if hasattr(ctrl, "stats"):
-            summary["mpc"] = ctrl.stats().summary()
-        if not np.all(np.isfinite(log["p"])):
-            print("heli-sim: error: the simulation diverged (non-finite pitch)", file=sys.stderr)
-            return 1
-        hlog.save(log, out / f"log.{args.format}")
-        plot(log, out / "plot.png",
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    log = sim.run(plant, ctrl, cfg, estimator=estimator, imu=imu)
+    summary = {"controller": args.controller, "scenario": args.scenario,
+               "estimator": args.estimator, "plant": plant.name, "design": design.name,
+               **summarize(log, plant, travel=args.controller.startswith("travel"))}
+    if hasattr(ctrl, "stats"):
+        summary["mpc"] = ctrl.stats().summary()
+    if not np.all(np.isfinite(log["p"])):
+        raise SolverError("the simulation diverged (non-finite pitch); nothing written",
+                          "diverged")
+    with output_dir(out, KIND, force=args.force) as tmp:
+        hlog.save(log, tmp / f"log.{args.format}")
+        plot(log, tmp / "plot.png",
              f"{args.controller} on {plant.name} (design {design.name}): {args.scenario}")
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    except ConfigError as exc:
-        print(f"heli-sim: error: {exc}", file=sys.stderr)
-        return 2
-    except HelilabError as exc:
-        print(f"heli-sim: error: {exc}", file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
+                                          encoding="utf-8")
+    if args.json or args.json_out:
+        cli.emit_json(args, summary)
+    if not args.json:
         iae = ", ".join(f"{k} {v:.4f}" for k, v in summary["iae"].items())
-        print(f"heli-sim: wrote {out}/log.{args.format}, plot.png, summary.json (IAE {iae})")
+        print(f"heli-sim: wrote {args.out}/log.{args.format}, plot.png, summary.json "
+              f"(IAE {iae})")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli.main("heli-sim", build_parser(), _run, argv)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ on the same inputs and parameters:
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
@@ -197,7 +198,11 @@ def check_fmu(path: str | os.PathLike, duration: float = 2.0, seed: int = 0) -> 
 
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: FMU file not found")
+        raise ConfigError(f"{path}: FMU file not found" if not path.exists() else
+                          f"{path}: is a folder, not an FMU file")
+    if not (math.isfinite(duration) and duration >= sim.PLANT_DT):
+        raise ConfigError(f"check duration must be at least one {sim.PLANT_DT * 1e3:g} ms "
+                          f"step, got {duration} s")
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for a bad archive

@@ -20,72 +20,60 @@ Exit 0 ok, 1 the job failed (compiler error, check found problems),
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from hw.errors import ConfigError, HelilabError
+from hw import cli
+from hw.sim import PLANT_DT
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="heli-fmu", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="heli-fmu", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
     ex = sub.add_parser("export", help="build an FMU of the plant")
     ex.add_argument("--params", required=True, help="parameter TOML file or preset name")
     ex.add_argument("--out", required=True, help="output .fmu path")
-    ex.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (2)")
-    ex.add_argument("--json", action="store_true", help="print the result as JSON")
+    ex.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version")
     ck = sub.add_parser("check", help="validate an FMU and compare it with hw.sim")
     ck.add_argument("fmu", help="the .fmu file")
-    ck.add_argument("--duration", type=float, default=2.0, help="simulated seconds (2)")
-    ck.add_argument("--json", action="store_true", help="print the report as JSON")
+    ck.add_argument("--duration", type=cli.number(PLANT_DT, 600.0, unit="s"), default=2.0,
+                    help="simulated time, s (at least one 2 ms step)")
     return ap
 
 
+def _run(args) -> int:
+    if args.cmd == "export":
+        from hw.fmu.export import export_fmu
+
+        r = export_fmu(args.params, args.out, fmi=args.fmi)
+        info = {"path": str(r.path), "fmi_version": r.fmi_version, "guid": r.guid,
+                "states": r.nx, "motor_lag": r.motor_lag, "seconds": round(r.seconds, 3)}
+        if args.json or args.json_out:
+            cli.emit_json(args, info)
+        if not args.json:
+            print(f"wrote {r.path} (FMI {r.fmi_version}.0, {r.nx} states, "
+                  f"{r.seconds:.2f} s)")
+        return 0
+    from hw.fmu.check import TOLERANCE, check_fmu
+
+    rep = check_fmu(args.fmu, duration=args.duration)
+    if args.json or args.json_out:
+        cli.emit_json(args, rep.as_dict())
+    if not args.json:
+        print(f"{rep.path}: FMI {rep.fmi_version}.0, {rep.nx} states, "
+              f"{len(rep.exported_symbols)} exported symbols")
+        print(f"  Co-Simulation  max |x - x_sim| = {rep.max_dev_cs:.3g} over "
+              f"{rep.n_steps} steps (tolerance {TOLERANCE})")
+        print(f"  Model Exchange max |x - x_sim| = {rep.max_dev_me:.3g} (RK4, same step)")
+        print(f"  IMU outputs    max |y - hw.imu| = {rep.max_dev_imu:.3g} (after each "
+              "Co-Simulation step)")
+        for p in rep.problems:
+            print(f"  problem: {p}")
+        print("  ok" if rep.ok else f"  {len(rep.problems)} problem(s)")
+    return 0 if rep.ok else 1
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = _parser()
-    try:
-        args = ap.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-    try:
-        if args.cmd == "export":
-            from hw.fmu.export import export_fmu
-
-            r = export_fmu(args.params, args.out, fmi=args.fmi)
-            info = {"path": str(r.path), "fmi_version": r.fmi_version, "guid": r.guid,
-                    "states": r.nx, "motor_lag": r.motor_lag, "seconds": round(r.seconds, 3)}
-            if args.json:
-                print(json.dumps(info))
-            else:
-                print(f"wrote {r.path} (FMI {r.fmi_version}.0, {r.nx} states, "
-                      f"{r.seconds:.2f} s)")
-            return 0
-        from hw.fmu.check import TOLERANCE, check_fmu
-
-        if not args.duration > 0:
-            raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
-        rep = check_fmu(args.fmu, duration=args.duration)
-        if args.json:
-            print(json.dumps(rep.as_dict()))
-        else:
-            print(f"{rep.path}: FMI {rep.fmi_version}.0, {rep.nx} states, "
-                  f"{len(rep.exported_symbols)} exported symbols")
-            print(f"  Co-Simulation  max |x - x_sim| = {rep.max_dev_cs:.3g} over "
-                  f"{rep.n_steps} steps (tolerance {TOLERANCE})")
-            print(f"  Model Exchange max |x - x_sim| = {rep.max_dev_me:.3g} (RK4, same step)")
-            print(f"  IMU outputs    max |y - hw.imu| = {rep.max_dev_imu:.3g} (after each "
-                  "Co-Simulation step)")
-            for p in rep.problems:
-                print(f"  problem: {p}")
-            print("  ok" if rep.ok else f"  {len(rep.problems)} problem(s)")
-        return 0 if rep.ok else 1
-    except ConfigError as exc:
-        print(f"heli-fmu: {exc}", file=sys.stderr)
-        return 2
-    except HelilabError as exc:
-        print(f"heli-fmu: {exc}", file=sys.stderr)
-        return 1
+    return cli.main("heli-fmu", _parser(), _run, argv)
 
 
 if __name__ == "__main__":

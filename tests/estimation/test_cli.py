@@ -32,7 +32,7 @@ def fake_task1(tmp_path, rng):
 def test_noise_on_synthetic_log(fake_task1, tmp_path, capsys):
     js, png = tmp_path / "n.json", tmp_path / "psd.png"
     rc = main(["noise", str(fake_task1), "--layout", "ksteinsland_task1_imu",
-               "--plot", str(png), "--json", str(js)])
+               "--plot", str(png), "--json-out", str(js)])
     assert rc == 0
     out = json.loads(js.read_text())
     R = np.array(out["R"])
@@ -45,7 +45,7 @@ def test_noise_on_synthetic_log(fake_task1, tmp_path, capsys):
 def test_missing_log_exit_2(tmp_path, capsys):
     out = tmp_path / "x.json"
     rc = main(["noise", str(tmp_path / "none.mat"), "--layout", "ksteinsland_task1_imu",
-               "--json", str(out)])
+               "--json-out", str(out)])
     assert rc == 2
     assert "not found" in capsys.readouterr().err
     assert not out.exists()  # no half-written output
@@ -75,7 +75,7 @@ def test_filter_on_rig_log(real_data, tmp_path, capsys):
     f = sorted((real_data / TASK3).glob("*.mat"))[0]
     js, png = tmp_path / "f.json", tmp_path / "f.png"
     rc = main(["filter", str(f), "--layout", "ksteinsland_task3_kalman", "--params",
-               "heli_3_10", "--json", str(js), "--plot", str(png)])
+               "heli_3_10", "--json-out", str(js), "--plot", str(png)])
     assert rc == 0
     out = json.loads(js.read_text())
     k, r = np.array(out["rmse_kalman"]), np.array(out["rmse_raw"])
@@ -89,7 +89,7 @@ def test_subprocess_noise(real_data, tmp_path):
     js = tmp_path / "g.json"
     proc = subprocess.run([sys.executable, "-m", "estimation.cli", "noise",
                            str(real_data / TASK1 / "R_d_ground.mat"), "--layout",
-                           "ksteinsland_task1_ground", "--json", str(js)],
+                           "ksteinsland_task1_ground", "--json-out", str(js)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(js.read_text())
@@ -111,6 +111,6 @@ def test_diverged_filter_exit_1(real_data, monkeypatch, capsys, tmp_path):
     f = sorted((real_data / TASK3).glob("*.mat"))[0]
     js = tmp_path / "f.json"
     rc = main(["filter", str(f), "--layout", "ksteinsland_task3_kalman", "--params",
-               "heli_3_10", "--json", str(js)])
+               "heli_3_10", "--json-out", str(js)])
     assert rc == 1 and "diverged" in capsys.readouterr().err
     assert not js.exists()

@@ -110,7 +110,7 @@ def test_cli_writes_everything(tmp_path, report):
 @pytest.mark.parametrize("argv,msg", [
     (["--scenarios", "bogus"], "unknown scenario"),
     (["--params", "/nonexistent/fit.toml"], "not found"),
-    (["--p-max", "-1"], "p_max"),
+    (["--p-max", "-1"], "--p-max"),
 ])
 def test_cli_bad_input_exit_2(tmp_path, capsys, argv, msg):
     out = tmp_path / "o"
