@@ -22,6 +22,10 @@ when Kf2 = 0), and with ``k_cf`` the arm's centrifugal and Coriolis terms::
     e''      += -k_cf sin e cos e lambda'^2
     lambda'' = (torque + 2 k_cf J_e sin e cos e e' lambda') / (J_lambda - k_cf J_e sin^2 e)
 
+and the mechanical stops of pitch (``+-p_stop``) and elevation
+(``[e_stop_low, e_stop_high]``, true angles) as a stiff contact acceleration
+added to p'' and e'' (:func:`stop_accel`; ``k_stop = 0`` turns them off).
+
 ``sgn`` is smoothed as ``tanh(w / COULOMB_EPS)`` so that the equations stay
 differentiable for Gauss-Newton and the FMU's directional derivatives.
 The encoder reads ``e_enc = e - e_offset``.
@@ -74,6 +78,7 @@ THETA_FIELDS: tuple[str, ...] = (
     "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
     "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop",
 )
 THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
 N_THETA = len(THETA_FIELDS)
@@ -151,12 +156,39 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
     # out (k_cf = 0); a rig spinning at 1-2 rad/s needs it.
     sc = ca.sin(e) * ca.cos(e)
     e_dd = e_dd - t["k_cf"] * sc * lamd * lamd
+    # the mechanical stops (k_stop = 0: none, the report's model)
+    p_dd = p_dd + stop_accel(p, pd, -t["p_stop"], t["p_stop"], t["k_stop"])
+    e_dd = e_dd + stop_accel(e, ed, t["e_stop_low"], t["e_stop_high"], t["k_stop"])
     lam_dd = ((torque_lam + 2.0 * t["k_cf"] * t["J_e"] * sc * ed * lamd)
               / (t["J_lambda"] - t["k_cf"] * t["J_e"] * ca.sin(e) ** 2))
     out = [pd, p_dd, ed, e_dd, lamd, lam_dd]
     if motor_lag:
         out += [(u_sat[0] - vf) / t["tau_m"], (u_sat[1] - vb) / t["tau_m"]]
     return ca.vertcat(*out)
+
+
+#: Contact damping time of the stops, s: the damping acceleration is
+#: k_stop STOP_TAU pen w (pen the penetration, w its rate). At the default
+#: k_stop (2e4) that is 1000 pen 1/s: about a quarter of critical at the 0.01 rad
+#: the head sinks into the table, and small enough against 1/h that RK4 at 2 ms
+#: stays stable through a 20 rad/s impact (0.3 rad penetration).
+STOP_TAU = 0.05
+
+
+def stop_accel(angle, rate, lo, hi, k_stop):
+    """Angular acceleration of a pair of mechanical stops, rad/s^2 (CasADi).
+
+    A stiff but smooth contact (Hunt-Crossley with exponent 2): with the
+    penetrations ``pen_lo = max(lo - angle, 0)`` and ``pen_hi = max(angle - hi, 0)``,
+    ``a = k_stop (pen_lo^2 - pen_hi^2) - k_stop STOP_TAU (pen_lo + pen_hi) rate``.
+    Exactly zero between the stops and with ``k_stop = 0``; continuously
+    differentiable in the angle (Gauss-Newton, directional derivatives), and
+    written as an acceleration so that one stiffness suits the pitch and the
+    elevation axes whatever their inertias. angle, lo, hi in rad, rate in rad/s.
+    """
+    pen_lo = ca.fmax(lo - angle, 0.0)
+    pen_hi = ca.fmax(angle - hi, 0.0)
+    return k_stop * (pen_lo * pen_lo - pen_hi * pen_hi - STOP_TAU * (pen_lo + pen_hi) * rate)
 
 
 @cache

@@ -48,6 +48,11 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
             "thrust grows with the square of its speed); 0 = linear", "any"),
     "k_cf": ("1", "centrifugal and Coriolis coupling of the arm's travel rotation: "
              "1 = rigid arm of point masses, 0 = the report's eq. 2 without it", "nonneg"),
+    "p_stop": ("rad", "pitch stops: the head's pitch stays within +-p_stop", "pos"),
+    "e_stop_low": ("rad", "true elevation of the lower stop (the head on the table)", "angle"),
+    "e_stop_high": ("rad", "true elevation of the upper stop", "angle"),
+    "k_stop": ("1/(rad s^2)", "stiffness of the stops: contact acceleration k_stop pen^2 at a "
+               "penetration pen (see hw.model.stop_accel); 0 = no stops", "nonneg"),
 }
 
 #: The rig's elevation stops, rad: the true elevation stays within +-E_STOP.
@@ -59,6 +64,7 @@ TOML_KEYS: tuple[str, ...] = (
     "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
     "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop",
 )
 
 
@@ -96,6 +102,16 @@ class RigParams:
     k_cf: float = 0.0
     g: float = 9.81
     name: str = "custom"
+    # The mechanical stops (hw.model.stop_accel). Pitch: the real logs reach
+    # |p| = 1.84 rad (Pederhly) and 1.39 rad (KSteinsland), so the stops lie beyond.
+    # Elevation: the head rests on the table at about -31 deg true (lab report,
+    # section 1.3: -0.541 rad), less one degree so that a rig at rest with the
+    # report's offset starts clear of the contact. The upper stop is not reached in
+    # any real log (the highest is 0.87 rad above the table, about +0.33 rad true).
+    p_stop: float = 1.9
+    e_stop_low: float = -0.56
+    e_stop_high: float = 0.6
+    k_stop: float = 2.0e4
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -117,6 +133,7 @@ class RigParams:
                 raise ConfigError(f"RigParams.{f.name} must lie in (-pi/2, pi/2) rad, got {value}")
         if self.v_min >= self.v_max:
             raise ConfigError(f"RigParams.v_min must be < v_max, got {self.v_min} >= {self.v_max}")
+        _check_stops(self)
         if self.k_cf * self.J_e * math.sin(E_STOP) ** 2 >= self.J_lambda:
             raise ConfigError(f"RigParams.k_cf: the travel inertia J_lambda - k_cf J_e sin^2 e "
                               f"must stay positive up to the elevation stops (|e| < {E_STOP} "
@@ -208,6 +225,20 @@ class RigParams:
         """The numeric fields as a dict keyed by the TOML names."""
         d = asdict(self)
         return {k: d[k] for k in TOML_KEYS}
+
+
+def _check_stops(p: RigParams) -> None:
+    """Rules of the mechanical stops: an ordered pair inside the +-E_STOP the
+    travel-inertia rule is checked up to, and the pitch stop below pi."""
+    if not p.e_stop_low < p.e_stop_high:
+        raise ConfigError(f"RigParams.e_stop_low must be < e_stop_high, got "
+                          f"{p.e_stop_low} >= {p.e_stop_high}")
+    if p.k_stop > 0.0 and not -E_STOP < p.e_stop_low < p.e_stop_high < E_STOP:
+        raise ConfigError(f"RigParams.e_stop_low/e_stop_high must lie within +-{E_STOP} rad "
+                          f"(the elevation range the model is checked on), got "
+                          f"{p.e_stop_low}, {p.e_stop_high}")
+    if p.p_stop >= math.pi:
+        raise ConfigError(f"RigParams.p_stop must be < pi rad, got {p.p_stop}")
 
 
 def hover_sum_voltage(Kf, Kf2, l_h, gravity_torque, k_elev, e_true, p=0.0,

@@ -16,6 +16,9 @@ def _rich(report):
 @pytest.mark.parametrize("lagged", [False, True])
 def test_rk4_matches_solve_ivp_over_10s(report, rng, lagged):
     p = _rich(report) if lagged else report.with_(d_p=0.004, k_pitch=0.02)
+    # the run climbs past the upper stop (0.61 rad): the stops' contact is only
+    # once differentiable, which costs RK4 its h^4 order; test_stops covers them
+    p = p.with_(k_stop=0.0)
     lag = model.has_lag(p)
     f = model.dynamics(lag)
     th = model.theta_of(p)
