@@ -4,10 +4,13 @@ Examples::
 
     heli-ident fit run1.mat run2.mat --layout ksteinsland_part1 --rig heli_3_10 \\
         --out fit.toml --report fit_report
+    heli-ident fit --dataset ksteinsland.toml --structure lag+pendulum+spring+quad \
+        --out fit.toml --report fit_report     # several sessions, one layout per group
     heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
 
-Exit codes: 0 success, 1 the fit failed, 2 bad input (log, layout, option).
+Exit codes: 0 success, 1 the fit failed or did not converge (unless
+--accept-unconverged), 2 bad input (log, layout, option).
 Progress goes to stderr; ``--json`` prints the machine-readable result on stdout.
 """
 
@@ -22,14 +25,36 @@ from hw import logio
 from hw import params as hwp
 from hw.errors import ConfigError, LogFormatError, SolverError
 from hw.log import load as load_native
+from ident import dataset, fitting, prior, problem, report
 from ident import experiment as xp
-from ident import fitting, problem, report
 
 EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
 
 
 def _err(msg: str) -> None:
     print(f"heli-ident: error: {msg}", file=sys.stderr)
+
+
+def _split_parts(p: str) -> str | list[str]:
+    """A file, or the files of one run joined as ``a+b`` (file names may hold ``+`` too)."""
+    if Path(p).exists() or "+" not in p:
+        return p
+    pieces = p.split("+")
+
+    def split(i: int) -> list[str] | None:
+        # the first split of pieces[i:] into existing files, shortest names first
+        for j in range(i + 1, len(pieces) + 1):
+            name = "+".join(pieces[i:j])
+            if Path(name).exists():
+                rest = [] if j == len(pieces) else split(j)
+                if rest is not None:
+                    return [name] + rest
+        return None
+
+    parts = split(0)
+    if parts is None:
+        raise LogFormatError(f"{p}: no such file, and no split at '+' into existing files")
+    return parts
 
 
 def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
@@ -42,9 +67,20 @@ def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
             logs.append(load_native(p))
         else:
             # files of one run joined by time are given as a+b
-            parts = p.split("+") if "+" in p and not Path(p).exists() else p
-            logs.append(logio.read_log(parts, layout, allow_glitches=allow_glitches))
+            logs.append(logio.read_log(_split_parts(p), layout, allow_glitches=allow_glitches))
     return logs
+
+
+def _prior_terms(items: list[str]) -> dict[str, tuple[float, float]]:
+    out = {}
+    for it in items:
+        try:
+            name, rng = it.split("=")
+            mean, sd = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ConfigError(f"--prior-term {it!r}: expected NAME=MEAN:SD") from None
+        out[name.strip()] = (mean, sd)
+    return out
 
 
 def _positive(text: str) -> float:
@@ -79,8 +115,18 @@ def _cmd_fit(a) -> int:
     def say(s: str) -> None:
         print(s, file=sys.stderr, flush=True)
 
-    logs = _read(a.logs, a.layout, a.allow_glitches)
-    rig = hwp.resolve(a.rig)
+    if a.dataset:
+        ds = dataset.load(a.dataset)
+        logs = ds.read(allow_glitches=a.allow_glitches)
+        logs += _read(a.logs, a.layout, a.allow_glitches) if a.logs else []
+        rig = hwp.resolve(a.rig or ds.rig or "heli_3_10")
+        sessions = {str(lg.meta.get("session", "")) for lg in logs}
+    elif not a.logs:
+        raise ConfigError("fit needs log files or --dataset")
+    else:
+        logs = _read(a.logs, a.layout, a.allow_glitches)
+        rig = hwp.resolve(a.rig or "heli_3_10")
+        sessions = {""}
     offset_ref = None
     if a.offset_ref:
         imu_logs = _read(a.offset_ref, a.offset_layout or a.layout, False)
@@ -92,9 +138,19 @@ def _cmd_fit(a) -> int:
         val = sum(r[0] for r in refs) / len(refs)
         offset_ref = (val, max(a.offset_sigma, max(r[1] for r in refs)))
         say(f"elevation offset reference from the IMU: {val:+.4f} rad")
+    map_prior = None
+    if a.prior == "on":
+        map_prior = prior.with_overrides(prior.default_prior(rig), _prior_terms(a.prior_term))
+    elif a.prior_term:
+        raise ConfigError("--prior-term needs --prior on")
+    session_offsets = (len(sessions) > 1 if a.session_offsets is None
+                       else a.session_offsets == "on")
     cfg = problem.FitConfig(segment_s=a.segment, max_iter=a.max_iter,
                             hover=not a.no_hover, offset_ref=offset_ref, progress=say,
-                            bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate)
+                            bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate,
+                            arm_rotation=a.arm_rotation == "on", prior=map_prior,
+                            session_offsets=session_offsets,
+                            segment_stride_s=a.segment_stride)
     free = _parse_free(a.free)
     if free is not None:
         cfg = replace(cfg, free=free)
@@ -110,8 +166,12 @@ def _cmd_fit(a) -> int:
         print(f"structure {res.structure}: {len(res.sources)} log(s), "
               f"{res.solution.iterations} iterations, {res.solution.seconds:.1f} s")
         for p in res.stats.params:
+            share = ""
+            if p.share is not None and res.solution.prior is not None:
+                by_prior = p.share.get("prior", 0.0) + p.share.get("consistency", 0.0)
+                share = f"   prior share {100 * by_prior:.0f} %"
             print(f"  {p.name:9s} = {p.value:11.5g}  +- {p.std_err:9.3g}   95 % CI "
-                  f"[{p.ci_low:.5g}, {p.ci_high:.5g}]")
+                  f"[{p.ci_low:.5g}, {p.ci_high:.5g}]{share}")
         h = res.hover
         print(f"  hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V")
         for f in res.log_fits:
@@ -120,6 +180,13 @@ def _cmd_fit(a) -> int:
         for w in res.stats.warnings:
             print(f"  warning: {w}")
         print(f"wrote {a.out}" + (f" and {a.report}/" if a.report else ""))
+    if not res.solution.converged:
+        msg = (f"the fit did not converge in {res.solution.iterations} iterations "
+               f"({a.out} says converged = false)")
+        if not a.accept_unconverged:
+            _err(f"{msg}; raise --max-iter, or accept it with --accept-unconverged")
+            return 1
+        print(f"warning: {msg}; accepted (--accept-unconverged)", file=sys.stderr)
     return 0
 
 
@@ -128,7 +195,7 @@ def _fmt(v) -> str:
 
 
 def _cmd_validate(a) -> int:
-    params = hwp.load(a.params)
+    params = hwp.resolve(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
     ref = hwp.resolve(a.reference)
     out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
@@ -168,9 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
     f = sub.add_parser("fit", help="fit parameters to logs", epilog="example:" + EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    f.add_argument("logs", nargs="+", help="log files (.mat/.csv with --layout, or .npz)")
+    f.add_argument("logs", nargs="*", help="log files (.mat/.csv with --layout, or .npz); "
+                   "a+b joins the files of one run")
     f.add_argument("--layout", help="layout: shipped name or TOML path")
-    f.add_argument("--rig", default="heli_3_10", help="preset or TOML anchoring the geometry")
+    f.add_argument("--dataset", help="dataset TOML: files or globs of several sessions, "
+                   "each group with its layout (see ident.dataset)")
+    f.add_argument("--rig", help="preset or TOML anchoring the geometry (default: the "
+                   "dataset's rig, else heli_3_10)")
     f.add_argument("--out", required=True, help="parameter TOML to write")
     f.add_argument("--report", help="folder for plots and stats.json")
     f.add_argument("--structure", default="lag+pendulum", choices=list(fitting.STRUCTURES))
@@ -186,11 +257,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit around voltage glitches instead of rejecting the log")
     f.add_argument("--max-travel-rate", type=_positive, metavar="RAD_S",
                    help="do not fit samples where the arm turns faster (a spun-up rig)")
+    f.add_argument("--arm-rotation", choices=("on", "off"), default="on",
+                   help="the arm's centrifugal and Coriolis terms (k_cf = 1); off: the "
+                   "report's eq. 2 without them")
+    f.add_argument("--prior", choices=("on", "off"), default="on",
+                   help="MAP fit with the documented prior (ident.prior: point-mass inertias, "
+                   "rest elevation, arm consistency); off: the logs alone")
+    f.add_argument("--prior-term", action="append", default=[], metavar="NAME=MEAN:SD",
+                   help="replace one prior term (log-scale parameters: SD relative)")
+    f.add_argument("--session-offsets", choices=("on", "off"),
+                   help="each session its own e_offset (default: on with several sessions)")
+    f.add_argument("--segment-stride", type=_positive, metavar="S",
+                   help="spacing of the segment starts, s (above --segment: a quick fit on "
+                   "part of the data)")
+    f.add_argument("--accept-unconverged", action="store_true",
+                   help="exit 0 even when the fit did not converge (it says so)")
     f.add_argument("--json", action="store_true", help="print the statistics as JSON")
     f.set_defaults(func=_cmd_fit)
     v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
     v.add_argument("logs", nargs="+")
-    v.add_argument("--params", required=True, help="parameter TOML (from fit)")
+    v.add_argument("--params", required=True, help="parameter TOML (from fit) or a preset "
+                   f"({', '.join(hwp.PRESETS)})")
     v.add_argument("--layout")
     v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
     v.add_argument("--allow-glitches", action="store_true")

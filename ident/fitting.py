@@ -68,10 +68,16 @@ class FitResult:
             "residual_variance": self.stats.s2, "dof": self.stats.dof,
             "residual_scale_rad": dict(zip(xp.OUT_NAMES, sol.sigma.tolist(), strict=True)),
             "hover_sigma_V": sol.sigma_hover, "hover": self.hover,
+            "samples_per_independent": dict(zip(xp.OUT_NAMES,
+                                                sol.samples_per_independent.tolist(),
+                                                strict=True)),
             "warnings": list(self.stats.warnings),
             "weak_directions": list(self.stats.weak_directions),
             "whiteness": self.stats.whiteness,
             "fit_percent": [f.as_dict() for f in self.log_fits],
+            "sessions": {"names": list(sol.sessions), "e_offset": sol.session_offsets},
+            "prior": None if sol.prior is None else sol.prior.as_dict(),
+            "information_share": {p.name: p.share for p in self.stats.params},
             "solver": {"iterations": sol.iterations, "converged": sol.converged,
                        "seconds": sol.seconds, "segments": sol.segments.n,
                        "n_residuals": sol.n_res, "n_unknowns": sol.n_par},
@@ -83,10 +89,20 @@ class FitResult:
                 "logs": list(self.sources), "converged": self.solution.converged,
                 "hover_measured_V": self.hover["measured_V"],
                 "hover_model_V": self.hover["model_V"]}
-        se = {p.name: p.std_err for p in self.stats.params}
-        lo = {p.name: p.ci_low for p in self.stats.params}
-        hi = {p.name: p.ci_high for p in self.stats.params}
-        return {"provenance": prov, "std_err": se, "ci95_low": lo, "ci95_high": hi}
+        prov["prior"] = "none (maximum likelihood)" if self.solution.prior is None else "MAP"
+        ps = [p for p in self.stats.params if "@" not in p.name]
+        se = {p.name: p.std_err for p in ps}
+        lo = {p.name: p.ci_low for p in ps}
+        hi = {p.name: p.ci_high for p in ps}
+        out = {"provenance": prov, "std_err": se, "ci95_low": lo, "ci95_high": hi}
+        if len(self.solution.sessions) > 1:
+            out["session_e_offset"] = {_toml_key(k): v
+                                       for k, v in self.solution.session_offsets.items()}
+        return out
+
+
+def _toml_key(name: str) -> str:
+    return '"' + name.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def experiments(logs: list[Log | xp.Experiment],
@@ -124,9 +140,11 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
                   prune=prune)
         if cfg.progress:
             cfg.progress("freeing the quadratic thrust term Kf2 from the linear-thrust fit")
-        start = {k: getattr(lin.params, k) for k in lin.solution.free} | {"Kf2": KF2_START}
+        phys = tuple(k for k in lin.solution.free if "@" not in k)
+        start = ({k: getattr(lin.params, k) for k in phys} | lin.solution.start_extra()
+                 | {"Kf2": KF2_START})
         res = fit(logs, lin.params.with_(name=base.name),
-                  replace(cfg, free=tuple(lin.solution.free) + ("Kf2",), start=start,
+                  replace(cfg, free=phys + ("Kf2",), start=start,
                           warm_segments=()), prune=prune)
         # terms pruned in either stage (the second may prune Kf2 itself)
         pruned = [r.structure.split(" without ")[1] for r in (lin, res)
@@ -148,17 +166,23 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
             cfg.progress(f"fixing {zero} at 0 (at their zero bound) and refitting")
         base = sol.params.with_(name=base.name, **{k: 0.0 for k in zero})
         cfg = replace(cfg, free=tuple(k for k in cfg.free if k not in zero),
-                      start={k: v for k, v in cfg.start.items() if k not in zero},
-                      warm_segments=())
+                      start={k: v for k, v in cfg.start.items() if k not in zero}
+                      | sol.start_extra(), warm_segments=())
         sol = problem.solve(base, exps, cfg)
         st = stats.compute(sol)
-    fits = tuple(metrics.log_fit(sol.params, ex) for ex in exps)
+    fits = tuple(metrics.log_fit(session_params(sol, ex), ex) for ex in exps)
     name = structure or next((k for k, v in STRUCTURES.items() if v == tuple(cfg.free)),
                              "custom")
     if pruned:
         name += " without " + ",".join(pruned)
-    return FitResult(sol.params, sol, st, fits, metrics.hover_check(sol.params, exps), name,
-                     tuple(ex.name for ex in exps))
+    hover = metrics.hover_check(sol.params, exps, offsets=sol.session_offsets)
+    return FitResult(sol.params, sol, st, fits, hover, name, tuple(ex.name for ex in exps))
+
+
+def session_params(sol: problem.Solution, ex: xp.Experiment) -> RigParams:
+    """The fitted parameters with the e_offset of ``ex``'s session (its own, when fitted)."""
+    off = sol.session_offsets.get(str(ex.meta.get("session", "")))
+    return sol.params if off is None else sol.params.with_(e_offset=off)
 
 
 def score(fit_pct: metrics.LogFit) -> float:

@@ -144,18 +144,56 @@ def pooled_fit(params: RigParams, exps: list[xp.Experiment], horizon_s: float = 
     return LogFit("pooled", fr, nrmse_fit(y1, yh), nrmse_fit(y1 - y0, yh - y0), int(y0.shape[0]))
 
 
-def hover_check(params: RigParams, exps: list[xp.Experiment]) -> dict:
+#: Width of the elevation bands of the hover check, rad.
+HOVER_BAND = 0.1
+#: A band needs this many quasi-static windows to be scored.
+HOVER_BAND_MIN = 5
+
+
+def hover_map(params: RigParams, exps: list[xp.Experiment],
+              offsets: dict[str, float] | None = None) -> dict:
+    """Every quasi-static window of every log with the model's hover Vs for it (eq. 2b).
+
+    offsets: e_offset per session name (``meta["session"]``); others use
+    params.e_offset. Returns arrays vs (k,) V, e (k,) encoder rad, p (k,) rad,
+    rate (k,) rad/s, model (k,) V and session (k,) names.
+    """
+    rows, sess, mod = [], [], []
+    for ex in exps:
+        name = str(ex.meta.get("session", ""))
+        par = params.with_(e_offset=offsets[name]) if offsets and name in offsets else params
+        pts = xp.hover_points(ex, par)
+        rows.append(pts)
+        sess += [name] * pts.shape[0]
+        mod.append(par.hover_vs(pts[:, 1], pts[:, 2], pts[:, 3]))
+    pts = np.vstack(rows + [np.zeros((0, 4))])
+    return {"vs": pts[:, 0], "e": pts[:, 1], "p": pts[:, 2], "rate": pts[:, 3],
+            "model": np.concatenate(mod + [np.zeros(0)]), "session": np.array(sess, dtype=str)}
+
+
+def hover_check(params: RigParams, exps: list[xp.Experiment],
+                offsets: dict[str, float] | None = None) -> dict:
     """The logs' quasi-static hover Vs against the one the parameters imply (eq. 2b).
 
     Returns measured mean Vs, model mean Vs over the same windows, the
-    relative error and the number of windows (NaN when none qualify).
+    relative error and the number of windows (NaN when none qualify), and
+    ``bands``: the same per elevation band of HOVER_BAND rad (encoder angle)
+    with at least HOVER_BAND_MIN windows.
     """
-    pts = np.vstack([xp.hover_points(ex, params) for ex in exps] + [np.zeros((0, 4))])
-    if pts.shape[0] == 0:
+    hm = hover_map(params, exps, offsets)
+    vs, mod, e = hm["vs"], hm["model"], hm["e"]
+    if vs.size == 0:
         return {"measured_V": float("nan"), "model_V": float("nan"),
-                "rel_error": float("nan"), "n_windows": 0}
-    vs, e, p, rate = pts.T
-    mod = params.hover_vs(e, p, rate)
-    meas, m = float(vs.mean()), float(mod.mean())
+                "rel_error": float("nan"), "n_windows": 0, "bands": []}
+    bands = []
+    k = np.floor(e / HOVER_BAND).astype(int)
+    for b in np.unique(k):
+        m = k == b
+        if m.sum() >= HOVER_BAND_MIN:
+            me, mo = float(vs[m].mean()), float(np.nanmean(mod[m]))
+            bands.append({"e_low": float(b * HOVER_BAND), "e_high": float((b + 1) * HOVER_BAND),
+                          "measured_V": me, "model_V": mo, "rel_error": (mo - me) / me,
+                          "n_windows": int(m.sum())})
+    meas, m = float(vs.mean()), float(np.nanmean(mod))
     return {"measured_V": meas, "model_V": m, "rel_error": (m - meas) / meas,
-            "n_windows": int(pts.shape[0])}
+            "n_windows": int(vs.size), "bands": bands}

@@ -30,6 +30,7 @@ from hw import model
 from hw.errors import ConfigError, SolverError
 from hw.params import RigParams, hover_sum_voltage, point_mass_inertias
 from ident import experiment as xp
+from ident import prior as pri
 from ident.shooting import simulate_batch
 
 DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
@@ -72,6 +73,17 @@ class FitConfig:
     arm_rotation: fit with the arm's centrifugal and Coriolis terms (k_cf = 1,
     known physics, see :mod:`hw.model`) unless the base sets k_cf itself;
     travel_rate_max: rad/s, samples of a faster-turning arm are not fitted.
+    prior: a :class:`ident.prior.Prior` makes the fit a maximum a posteriori
+    estimate (None: maximum likelihood, the logs alone).
+    session_offsets: each session (``meta["session"]`` of the experiments)
+    gets its own e_offset, since the encoders are zeroed at every start; the
+    physics is shared. segment_stride_s: spacing of the segment starts, s
+    (None = back to back; larger subsamples the logs for a quick fit).
+    effective_samples: weight each channel by its effective number of
+    independent samples (lag-1 autocorrelation of the residuals, AR(1)), so
+    that model-error residuals sampled every 10 ms do not drown the hover,
+    IMU and prior rows; the covariance then uses these weights as the noise
+    model.
     """
 
     free: tuple[str, ...] = DEFAULT_FREE
@@ -87,6 +99,10 @@ class FitConfig:
     travel_rate_max: float | None = None
     reweight: int = 2
     warm_segments: tuple[float, ...] = (0.5,)
+    prior: pri.Prior | None = None
+    session_offsets: bool = False
+    segment_stride_s: float | None = None
+    effective_samples: bool = True
     progress: Callable[[str], None] | None = field(default=None, compare=False)
 
 
@@ -99,6 +115,13 @@ class Solution:
     weighted residuals (segment states eliminated); sigma per output channel
     (3,) rad and hover (V); x0 (nseg, nx) fitted segment initial states;
     residuals (nseg, M, 3) unweighted; hover_points (k, 4); n_res, n_par.
+    sessions: the session names; session_offsets: e_offset per session, rad
+    (all equal to params.e_offset without per-session offsets); info_sources:
+    the reduced information (nf, nf) of each source of rows ("data" the
+    encoder angles, "hover", "imu", "prior", "consistency"), summing to
+    info_z; noise_calibrated: the weights are the fitted noise model
+    (covariance without the s^2 scale); samples_per_independent (3,) the
+    AR(1) variance inflation of each channel's weight.
     """
 
     params: RigParams
@@ -120,6 +143,16 @@ class Solution:
     converged: bool
     seconds: float
     segments: xp.Segments = field(repr=False, compare=False)
+    sessions: tuple[str, ...] = ("",)
+    session_offsets: dict[str, float] = field(default_factory=dict)
+    info_sources: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    noise_calibrated: bool = False
+    samples_per_independent: np.ndarray = field(default_factory=lambda: np.ones(3))
+    prior: pri.Prior | None = None
+
+    def start_extra(self) -> dict[str, float]:
+        """Start values of the per-session offsets (``e_offset@session``) for a refit."""
+        return {k: self.session_offsets[k.split("@", 1)[1]] for k in self.free if "@" in k}
 
 
 class _Problem:
@@ -138,7 +171,8 @@ class _Problem:
         for k in self.free:
             if k not in LINEAR and start[k] <= 0:
                 start[k] = START[k]
-        start.update(cfg.start)
+        start.update({k: v for k, v in cfg.start.items() if "@" not in k})
+        self.start_extra = {k: v for k, v in cfg.start.items() if "@" in k}
         bounds = default_bounds(base) | dict(cfg.bounds)
         self.base = base.with_(**{k: float(v) for k, v in start.items()})
         self.lag = "tau_m" in self.free or self.base.tau_m > 0
@@ -159,14 +193,38 @@ class _Problem:
             v = start[k]
             if not (a <= v <= b):
                 raise ConfigError(f"start value of {k} = {v} lies outside its bounds [{a}, {b}]")
+        self.seg = xp.segments(exps, cfg.segment_s, stride_s=cfg.segment_stride_s)
+        self.nx = model.nx_of(self.lag)
+        # sessions: each may get its own e_offset (a nuisance term of the fit)
+        names = [str(ex.meta.get("session", "")) for ex in exps]
+        self.sessions = tuple(dict.fromkeys(names))
+        exp_sess = np.array([self.sessions.index(n) for n in names])
+        self.seg_sess = exp_sess[self.seg.exp]
+        # each session's encoder reading at rest (NaN when no log starts on the table)
+        rest = np.array([float(ex.meta.get("e_rest", np.nan)) for ex in exps])
+        self.rest = np.array([_nanmean(rest[exp_sess == i]) for i in range(len(self.sessions))])
+        self.nphys = len(self.free)
+        extra = ()
+        if cfg.session_offsets and "e_offset" in self.free and len(self.sessions) > 1:
+            extra = tuple(f"e_offset@{s}" for s in self.sessions[1:])
+            j = self.free.index("e_offset")
+            lo = np.concatenate([lo, np.full(len(extra), lo[j])])
+            hi = np.concatenate([hi, np.full(len(extra), hi[j])])
+            self.is_log = np.concatenate([self.is_log, np.zeros(len(extra), bool)])
+        self.free = self.free + extra
         self.zlo = np.where(self.is_log, np.log(np.maximum(lo, 1e-300)), lo)
         self.zhi = np.where(self.is_log, np.log(hi), hi)
-        self.seg = xp.segments(exps, cfg.segment_s)
-        self.nx = model.nx_of(self.lag)
         nf = len(self.free)
         self.nf = nf
         hp = [xp.hover_points(ex, self.base) for ex in exps] if cfg.hover else []
         self.hover = np.vstack(hp) if hp else np.zeros((0, 4))
+        self.hover_sess = (np.concatenate([np.full(h.shape[0], exp_sess[i])
+                                           for i, h in enumerate(hp)]).astype(int)
+                           if hp else np.zeros(0, int))
+        self.prior = cfg.prior
+        self.jp_anchor = point_mass_inertias(base.l_c, base.l_h, base.l_p, base.m_p,
+                                             base.m_c)[0]
+        self.is_log_of = {k: k not in LINEAR for k in FITTABLE}
         self.w = np.ones(3) / 0.01
         self.w_hover = 1.0 / 0.2
         self.w_off = 0.0 if cfg.offset_ref is None else 1.0 / max(cfg.offset_ref[1], 1e-4)
@@ -174,24 +232,35 @@ class _Problem:
 
     # --- parameter transforms -------------------------------------------------------
     def z_of(self, theta: np.ndarray) -> np.ndarray:
-        v = theta[self.idx]
+        off = theta[model.THETA_INDEX["e_offset"]]
+        v = np.concatenate([theta[self.idx], [self.start_extra.get(k, off)
+                                              for k in self.free[self.nphys:]]])
         return np.where(self.is_log, np.log(np.where(self.is_log, v, 1.0)), v)
 
     def theta_of(self, z: np.ndarray) -> np.ndarray:
         th = self.theta0.copy()
-        th[self.idx] = np.where(self.is_log, np.exp(z), z)
+        n = self.nphys
+        th[self.idx] = np.where(self.is_log[:n], np.exp(z[:n]), z[:n])
         return th
+
+    def offsets(self, z: np.ndarray) -> np.ndarray:
+        """e_offset of each session, rad (nsess,)."""
+        base = self.theta_of(z)[model.THETA_INDEX["e_offset"]]
+        out = np.full(len(self.sessions), base)
+        out[1:1 + self.nf - self.nphys] = z[self.nphys:]
+        return out
 
     def dtheta_dz(self, z: np.ndarray) -> np.ndarray:
         return np.where(self.is_log, np.exp(z), 1.0)
 
     # --- residuals ------------------------------------------------------------------
-    def _x0_true(self, theta: np.ndarray, x0e: np.ndarray):
+    def _x0_true(self, z: np.ndarray, x0e: np.ndarray):
         """Segment initial true states (nseg, nx) and d lag0 / d tau (nseg, 2)."""
         seg = self.seg
+        theta = self.theta_of(z)
         x0 = np.zeros((seg.n, self.nx))
         x0[:, :6] = x0e
-        x0[:, model.State.E] += theta[model.THETA_INDEX["e_offset"]]
+        x0[:, model.State.E] += self.offsets(z)[self.seg_sess]
         dlag = np.zeros((seg.n, 2))
         if self.lag:
             tau = theta[model.THETA_INDEX["tau_m"]]
@@ -209,34 +278,48 @@ class _Problem:
                     dlag[m] = (hi - lo) / (2 * eps)
         return x0, dlag
 
-    def model_outputs(self, theta: np.ndarray, x0e: np.ndarray, sens: bool):
-        x0, dlag = self._x0_true(theta, x0e)
+    def model_outputs(self, z: np.ndarray, x0e: np.ndarray, sens: bool):
+        theta = self.theta_of(z)
+        x0, dlag = self._x0_true(z, x0e)
         xs, ss = simulate_batch(theta, x0, self.seg.u, self.seg.dt, lag=self.lag, sens=sens)
         ym = xs[:, :, OUT_STATES].copy()
-        ym[:, :, xp.OUT_E] -= theta[model.THETA_INDEX["e_offset"]]
+        ym[:, :, xp.OUT_E] -= self.offsets(z)[self.seg_sess][:, None]
         return ym, ss, dlag
 
-    def hover_res(self, theta: np.ndarray) -> np.ndarray:
+    def hover_res(self, z: np.ndarray) -> np.ndarray:
         """Measured minus model quasi-static Vs at each hover point, V (k,)."""
         if self.hover.size == 0:
             return np.zeros(0)
+        theta = self.theta_of(z)
         t = {k: theta[i] for i, k in enumerate(model.THETA_FIELDS)}
         grav = t["g"] * (t["m_c"] * t["l_c"] - 2 * t["m_p"] * t["l_h"])
         vs, e, p, rate = self.hover.T
+        off = self.offsets(z)[self.hover_sess]
         # eq. (2b) at rest, with the restoring torque, the thrust curve and the turning arm
         return vs - hover_sum_voltage(t["Kf"], t["Kf2"], t["l_h"], grav, t["k_elev"],
-                                      e + t["e_offset"], p, rate, t["k_cf"], t["J_e"])
+                                      e + off, p, rate, t["k_cf"], t["J_e"])
+
+    def prior_rows(self, z: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """The rows beside the encoder angles, weighted, and the source of each."""
+        hr = self.w_hover * self.hover_res(z)
+        r, src = list(hr), ["hover"] * hr.size
+        offs = self.offsets(z)
+        if self.w_off:
+            # the accelerometer sees the true elevation at rest: it pins every session's offset
+            r += list(self.w_off * (offs - self.off_ref))
+            src += ["imu"] * offs.size
+        if self.prior is not None:
+            pr, ps = pri.rows(self.prior, self.theta_of(z), self.free[:self.nphys],
+                              self.is_log_of, offs, self.rest, self.jp_anchor)
+            r += pr
+            src += ps
+        return np.asarray(r, dtype=float), src
 
     def prior_res(self, z: np.ndarray) -> np.ndarray:
-        th = self.theta_of(z)
-        r = [self.w_hover * self.hover_res(th)]
-        if self.w_off:
-            r.append([self.w_off * (th[model.THETA_INDEX["e_offset"]] - self.off_ref)])
-        return np.concatenate(r)
+        return self.prior_rows(z)[0]
 
     def residuals(self, z, x0e, jac: bool):
-        th = self.theta_of(z)
-        ym, ss, dlag = self.model_outputs(th, x0e, jac)
+        ym, ss, dlag = self.model_outputs(z, x0e, jac)
         r = (self.seg.y - ym) * self.w  # (nseg, M, 3)
         rp = self.prior_res(z)
         if not jac:
@@ -244,12 +327,17 @@ class _Problem:
         nx = self.nx
         sy = ss[:, :, OUT_STATES, :]  # (nseg, M, 3, nx + N_THETA)
         jx = -self.w[None, None, :, None] * sy[..., :6]
-        jt = sy[..., nx + self.idx].copy()
+        jt = np.zeros(sy.shape[:3] + (self.nf,))
+        jt[..., :self.nphys] = sy[..., nx + self.idx]
+        # an offset moves the initial true elevation, and the encoder reads e - e_offset
+        d_off = sy[..., model.State.E].copy()
+        d_off[:, :, xp.OUT_E] -= 1.0
+        sess_cols = [self.free.index("e_offset")] if "e_offset" in self.free else []
+        sess_cols += list(range(self.nphys, self.nf))
+        for s_i, j in enumerate(sess_cols):
+            jt[..., j] += d_off * (self.seg_sess == s_i)[:, None, None]
         for j, k in enumerate(self.free):
-            if k == "e_offset":
-                jt[..., j] += sy[..., model.State.E]  # through the initial true elevation
-                jt[:, :, xp.OUT_E, j] -= 1.0  # the encoder reads e - e_offset
-            elif k == "tau_m":
+            if k == "tau_m":
                 jt[..., j] += np.einsum("smok,sk->smo", sy[..., 6:8], dlag)
         jz = -self.w[None, None, :, None] * jt * self.dtheta_dz(z)
         # priors: a handful of rows, central differences in z
@@ -260,6 +348,11 @@ class _Problem:
             jp[:, j] = (self.prior_res(z + dz) - self.prior_res(z - dz)) / 2e-6
         ns, m = r.shape[0], r.shape[1] * 3
         return (r.reshape(ns, m), rp, jx.reshape(ns, m, 6), jz.reshape(ns, m, self.nf), jp)
+
+
+def _nanmean(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
 
 
 def _cost(r, rp) -> float:
@@ -344,12 +437,14 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         pre = solve(base, exps, replace(cfg, segment_s=seg_s, warm_segments=(), reweight=0,
                                         max_iter=min(cfg.max_iter, 30)))
         base = base.with_(**{k: getattr(pre.params, k) for k in cfg.free})
+        cfg = replace(cfg, start=cfg.start | pre.start_extra())
     prob = _Problem(base, exps, cfg)
     say(f"fitting {prob.nf} parameters {list(prob.free)} on {prob.seg.n} segments of "
         f"{cfg.segment_s} s from {len(exps)} log(s), {prob.hover.shape[0]} hover points")
     z = prob.z_of(prob.theta0)
     x0e = prob.seg.x0_guess.copy()
     iters, conv = 0, False
+    kappa = np.ones(3)
     for stage in range(1 + max(cfg.reweight, 0)):
         z, x0e, it, conv = _lm(prob, z, x0e, say)
         iters += it
@@ -360,14 +455,18 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
             break
         # re-weight every channel by its residual scale (maximum likelihood for
         # Gaussian errors of unknown, per-channel variance)
-        raw = r / prob.w
-        prob.w = 1.0 / np.maximum(np.sqrt(np.mean(raw.reshape(-1, 3) ** 2, axis=0)), SIGMA_FLOOR)
+        raw = r / prob.w  # (nseg, M, 3)
+        sd = np.maximum(np.sqrt(np.mean(raw.reshape(-1, 3) ** 2, axis=0)), SIGMA_FLOOR)
+        if cfg.effective_samples:
+            kappa = variance_inflation(raw)
+        prob.w = 1.0 / (sd * np.sqrt(kappa))
         if prob.hover.size:
-            hr = prob.hover_res(prob.theta_of(z))
+            hr = prob.hover_res(z)
             prob.w_hover = 1.0 / max(float(np.sqrt(np.mean(hr**2))), cfg.hover_sigma_min)
-        scales = ", ".join(f"{s:.3g}" for s in 1 / prob.w)
+        scales = ", ".join(f"{s:.3g}" for s in sd)
         say(f"stage {stage + 1}: residual scales [{scales}] rad, "
-            f"hover {1 / prob.w_hover:.3g} V")
+            f"hover {1 / prob.w_hover:.3g} V, samples per independent one "
+            f"[{', '.join(f'{k:.0f}' for k in kappa)}]")
     r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
     A, B, C, _, _ = _normal(r, rp, jx, jz, jp)
     S, _, _, _ = _schur(A, B, C)
@@ -378,15 +477,40 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
     try:
         params = model.params_from_theta(th, base).with_(name=f"{base.name}-fit")
     except ConfigError as exc:
+        weak = pri.weakest(S, prob.free)
         raise SolverError(f"the fit ran to unphysical parameters ({exc}); the logs do not "
-                          f"pin them: fix some (--free) or add other manoeuvres",
-                          "unphysical") from None
-    x0, _ = prob._x0_true(th, x0e)
+                          f"pin {weak}: add logs with {pri.manoeuvres(weak)}, or give a prior "
+                          f"(--prior on) or fix some (--free)", "unphysical") from None
+    _, src = prob.prior_rows(z)
+    src = np.asarray(src)
+    info = {k: jp[src == k].T @ jp[src == k] for k in dict.fromkeys(src.tolist())}
+    info = {"data": S - sum(info.values(), np.zeros_like(S))} | info
+    x0, _ = prob._x0_true(z, x0e)
+    offs = prob.offsets(z)
     return Solution(params=params, free=prob.free, z=z, dtheta_dz=prob.dtheta_dz(z), info_z=S,
                     ssr=float(np.sum(r**2) + np.sum(rp**2)), n_res=int(r.size + rp.size),
-                    n_par=int(prob.nf + x0e.size), sigma=1.0 / prob.w,
+                    n_par=int(prob.nf + x0e.size), sigma=1.0 / (prob.w * np.sqrt(kappa)),
                     sigma_hover=1.0 / prob.w_hover, x0=x0,
                     residuals=(r.reshape(r.shape[0], -1, 3) / prob.w), hover_points=prob.hover,
-                    hover_residuals=prob.hover_res(th),
+                    hover_residuals=prob.hover_res(z),
                     z_bounds=np.column_stack([prob.zlo, prob.zhi]), iterations=iters,
-                    converged=conv, seconds=time.perf_counter() - t_start, segments=prob.seg)
+                    converged=conv, seconds=time.perf_counter() - t_start, segments=prob.seg,
+                    sessions=prob.sessions,
+                    session_offsets=dict(zip(prob.sessions, offs.tolist(), strict=True)),
+                    info_sources=info,
+                    noise_calibrated=cfg.effective_samples and cfg.reweight > 0,
+                    samples_per_independent=kappa,
+                    prior=cfg.prior)
+
+
+def variance_inflation(res: np.ndarray, cap: float = 1000.0) -> np.ndarray:
+    """Samples per independent one of each channel, (3,): the AR(1) factor (1 + rho) / (1 - rho).
+
+    res (nseg, M, 3) residuals; rho their lag-1 autocorrelation pooled over the
+    segments (never across a boundary). White noise gives 1; model error,
+    smooth over the 10 ms sampling, gives hundreds.
+    """
+    num = np.sum(res[:, 1:] * res[:, :-1], axis=(0, 1))
+    den = np.maximum(np.sum(res * res, axis=(0, 1)), 1e-300)
+    rho = np.clip(num / den, 0.0, 1.0 - 1.0 / cap)
+    return np.clip((1.0 + rho) / (1.0 - rho), 1.0, cap)

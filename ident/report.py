@@ -79,9 +79,56 @@ def _plot_log(ex: xp.Experiment, params, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_hover_map(result, exps: list[xp.Experiment], path: Path) -> bool:
+    """The static map: every quasi-static window's Vs against elevation and travel rate.
+
+    Left: measured hover Vs of each window (one colour per session) over the
+    encoder elevation, with the fitted model's curve (eq. 2b at p = 0, no
+    travel rate; each session with its own e_offset). Right: measured minus
+    model Vs of each window against its travel rate (the centrifugal term).
+    Returns False (and writes nothing) when no window qualifies.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    offs = result.solution.session_offsets
+    hm = metrics.hover_map(result.params, exps, offs)
+    if hm["vs"].size == 0:
+        return False
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for i, name in enumerate(dict.fromkeys(hm["session"].tolist())):
+        m = hm["session"] == name
+        col = f"C{i % 10}"
+        label = name or "logs"
+        ax.plot(hm["e"][m], hm["vs"][m], ".", ms=3, color=col, alpha=0.5,
+                label=f"{label}: windows ({m.sum()})")
+        par = result.params.with_(e_offset=offs[name]) if name in offs else result.params
+        eg = np.linspace(hm["e"][m].min() - 0.05, hm["e"][m].max() + 0.05, 100)
+        ax.plot(eg, par.hover_vs(eg), "-", color=col, lw=1.5, label=f"{label}: model")
+        ax2.plot(hm["rate"][m], hm["vs"][m] - hm["model"][m], ".", ms=3, color=col, alpha=0.5)
+    ax.set_xlabel("encoder elevation e [rad]")
+    ax.set_ylabel("hover sum voltage Vs [V]")
+    ax.set_title("static map: quasi-static windows and the model (eq. 2b)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.set_xlabel("travel rate [rad/s]")
+    ax2.set_ylabel("measured - model Vs [V]")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
 def write_report(result, exps: list[xp.Experiment], out_dir: str | os.PathLike,
                  extra: dict | None = None) -> Path:
-    """Plots of measured vs simulated angles per log and ``stats.json``; returns the folder."""
+    """Plots of measured vs simulated angles per log, the hover map and ``stats.json``.
+
+    Returns the folder.
+    """
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
@@ -90,6 +137,7 @@ def write_report(result, exps: list[xp.Experiment], out_dir: str | os.PathLike,
             stem = "".join(ch if ch.isalnum() or ch in "-_." else "_"
                            for ch in Path(ex.name).stem)
             _plot_log(ex, result.params, tmp / f"{i:02d}_{stem}.png")
+        plot_hover_map(result, exps, tmp / "hover_map.png")
         data = result.summary() | (extra or {})
         (tmp / "stats.json").write_text(to_json(data))
         if out.exists():

@@ -15,14 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as sps
 
+from ident import prior as pri
 from ident.problem import LINEAR, Solution
 
 Z95 = float(sps.norm.ppf(0.975))
-#: Typical scale of the linear-scale parameters, used to scale their
-#: sensitivities like a relative change of a log-scale one.
-LINEAR_SCALE = {"e_offset": 0.1, "k_pitch": 0.01, "d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05,
-                "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01, "k_elev": 0.1,
-                "k_cf": 0.1, "Kf2": 0.01}
+LINEAR_SCALE = pri.LINEAR_SCALE
 CORR_WARN = 0.95
 WEAK_REL_SD = 0.1  # a direction known to worse than 10 % (relative) is weak
 
@@ -37,10 +34,11 @@ class ParamStats:
     ci_low: float
     ci_high: float
     at_bound: str  # "", "lower" or "upper"
+    share: dict[str, float] | None = None  # source -> fraction of the posterior variance
 
     def as_dict(self) -> dict:
         return {"value": self.value, "std_err": self.std_err, "ci95": [self.ci_low, self.ci_high],
-                "at_bound": self.at_bound}
+                "at_bound": self.at_bound, "information_share": self.share}
 
 
 @dataclass(frozen=True)
@@ -62,11 +60,33 @@ class FitStats:
 def _cov_z(sol: Solution) -> tuple[np.ndarray, float, int]:
     dof = max(sol.n_res - sol.n_par, 1)
     s2 = sol.ssr / dof
+    # calibrated weights (residual scale and its correlation) are the noise model itself
+    scale = 1.0 if sol.noise_calibrated else s2
     try:
-        cov = s2 * np.linalg.inv(sol.info_z)
+        cov = scale * np.linalg.inv(sol.info_z)
     except np.linalg.LinAlgError:
-        cov = s2 * np.linalg.pinv(sol.info_z)
+        cov = scale * np.linalg.pinv(sol.info_z)
     return cov, s2, dof
+
+
+def information_share(sol: Solution) -> list[dict[str, float]]:
+    """Per parameter, the fraction of its posterior variance each source of rows explains.
+
+    With C = I^-1 and I = sum of the sources' information I_s, C = sum C I_s C,
+    so diag(C I_s C) / diag(C) splits each variance exactly into non-negative
+    shares that sum to 1: "data" (the encoder angles), "hover", "imu",
+    "prior", "consistency". A parameter with a prior share near 1 is known
+    from the prior alone.
+    """
+    if not sol.info_sources:
+        return [{"data": 1.0} for _ in sol.free]
+    try:
+        c = np.linalg.inv(sol.info_z)
+    except np.linalg.LinAlgError:
+        c = np.linalg.pinv(sol.info_z)
+    d = np.maximum(np.diag(c), 1e-300)
+    parts = {k: np.diag(c @ v @ c) / d for k, v in sol.info_sources.items()}
+    return [{k: float(max(v[i], 0.0)) for k, v in parts.items()} for i in range(len(sol.free))]
 
 
 def whiteness(res: np.ndarray, max_lag: int = 20) -> dict:
@@ -108,12 +128,14 @@ def compute(sol: Solution) -> FitStats:
     cov, s2, dof = _cov_z(sol)
     sd_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
     d = sol.dtheta_dz
-    values = np.array([getattr(sol.params, k) for k in sol.free])
+    values = np.array([sol.session_offsets[k.split("@", 1)[1]] if "@" in k
+                       else getattr(sol.params, k) for k in sol.free])
     ps = []
     warns = []
     lo_b, hi_b = sol.z_bounds.T
+    shares = information_share(sol)
     for i, k in enumerate(sol.free):
-        if k in LINEAR:
+        if k.split("@")[0] in LINEAR:
             lo, hi = sol.z[i] - Z95 * sd_z[i], sol.z[i] + Z95 * sd_z[i]
         else:
             lo = math.exp(min(sol.z[i] - Z95 * sd_z[i], 700.0))
@@ -127,22 +149,23 @@ def compute(sol: Solution) -> FitStats:
         if at:
             warns.append(f"{k} = {values[i]:.4g} is at its {at} bound: {_ADVICE_BOUND[at]}.")
         ps.append(ParamStats(k, float(values[i]), float(abs(d[i]) * sd_z[i]), float(lo), float(hi),
-                             at))
+                             at, shares[i]))
     corr = cov / np.outer(np.maximum(sd_z, 1e-300), np.maximum(sd_z, 1e-300))
     nf = len(sol.free)
     for i in range(nf):
         for j in range(i + 1, nf):
             if abs(corr[i, j]) > CORR_WARN:
                 a, b = sol.free[i], sol.free[j]
+                pair = {a.split("@")[0], b.split("@")[0]}
                 advice = ("pin the scale and the offset with an absolute reference (the "
                           "quasi-static hover voltage, or an IMU log's gravity reading: "
-                          "--offset-ref)" if {a, b} == {"Kf", "e_offset"} else
+                          "--offset-ref)" if pair == {"Kf", "e_offset"} else
                           "excite the rig so that the two act differently (other amplitudes "
                           "or frequencies), or fix one of them")
                 warns.append(f"{a} and {b} are strongly correlated ({corr[i, j]:+.2f}): the data "
                              f"cannot separate them; {advice}.")
     # weak directions of the scaled information (relative changes for log-scale parameters)
-    scale = np.array([LINEAR_SCALE.get(k, 1.0) if k in LINEAR else 1.0 for k in sol.free])
+    scale = pri.z_scale(sol.free, LINEAR)
     cov_s = cov / np.outer(scale, scale)
     ev, evec = np.linalg.eigh(cov_s)
     weak = []
@@ -154,8 +177,10 @@ def compute(sol: Solution) -> FitStats:
         combo = " ".join(f"{vec[t]:+.2f} {sol.free[t]}" for t in top if abs(vec[t]) > 0.1)
         weak.append({"relative_sd": rel_sd, "direction": {sol.free[t]: float(vec[t])
                                                           for t in range(nf)}})
+        names = [sol.free[t] for t in top if abs(vec[t]) > 0.1]
+        weak[-1]["manoeuvre"] = pri.manoeuvres(names)
         warns.append(f"weak direction ({combo}) is known only to {100 * rel_sd:.0f} % "
-                     f"(1 sd): the logs hardly excite it; add logs with other manoeuvres "
-                     f"or fix one of these parameters.")
+                     f"(1 sd): the logs hardly excite it; add logs with "
+                     f"{pri.manoeuvres(names)}, or give a prior, or fix one of them.")
     return FitStats(tuple(ps), corr, float(s2), int(dof), tuple(warns), tuple(weak),
                     whiteness(sol.residuals))
