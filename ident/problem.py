@@ -378,7 +378,14 @@ def _schur(A, B, C, lam_x=None, lam_z=None):
     return S, ainv_b, A, C
 
 
-def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool]:
+#: With calibrated weights (one unit of cost = half a chi-square unit), a step
+#: that lowers the cost by less than this is statistically nothing: the
+#: estimate is within ~0.15 standard deviations of the minimum.
+CHI2_TOL = 0.01
+
+
+def _lm(prob: _Problem, z, x0e, say, abs_tol: float = 0.0
+        ) -> tuple[np.ndarray, np.ndarray, int, bool]:
     cfg = prob.cfg
     r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
     cost = _cost(r, rp)
@@ -410,10 +417,11 @@ def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool]
             if lam > 1e8:
                 return z, x0e, it, True  # no descent direction left: a minimum
         rel = (cost - c2) / max(cost, 1e-300)
+        small = cost - c2 < abs_tol
         z, x0e, cost = z_new, x_new, c2
         say(f"  iteration {it:2d}: cost {cost:.6g}, lambda {lam:.1e}")
         r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
-        if rel < cfg.ftol or np.max(np.abs(dz)) < 1e-10:
+        if rel < cfg.ftol or small or np.max(np.abs(dz)) < 1e-10:
             converged = True
             break
     return z, x0e, it, converged
@@ -446,7 +454,8 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
     iters, conv = 0, False
     kappa = np.ones(3)
     for stage in range(1 + max(cfg.reweight, 0)):
-        z, x0e, it, conv = _lm(prob, z, x0e, say)
+        calibrated = stage > 0 and cfg.effective_samples
+        z, x0e, it, conv = _lm(prob, z, x0e, say, CHI2_TOL if calibrated else 0.0)
         iters += it
         r, rp = prob.residuals(z, x0e, False)
         if not (np.isfinite(r).all() and np.isfinite(z).all()):
