@@ -4,10 +4,13 @@ Examples::
 
     heli-ident fit run1.mat run2.mat --layout ksteinsland_part1 --rig heli_3_10 \\
         --out fit.toml --report fit_report
+    heli-ident fit --dataset ksteinsland.toml --structure lag+pendulum+spring+quad \
+        --out fit.toml --report fit_report     # several sessions, one layout per group
     heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
 
-Exit codes: 0 success, 1 the fit failed, 2 bad input (log, layout, option).
+Exit codes: 0 success, 1 the fit failed or did not converge (unless
+--accept-unconverged), 2 bad input (log, layout, option).
 Progress goes to stderr; ``--json`` prints the machine-readable result on stdout.
 """
 
@@ -25,10 +28,32 @@ from hw import params as hwp
 from hw.errors import ConfigError, LogFormatError, SolverError
 from hw.files import check_file_target, check_output_dir, output_set
 from hw.log import load as load_native
+from ident import dataset, fitting, prior, problem, report, trust
 from ident import experiment as xp
-from ident import fitting, problem, report, trust
 
 EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
+
+
+def _split_parts(p: str) -> str | list[str]:
+    """A file, or the files of one run joined as ``a+b`` (file names may hold ``+`` too)."""
+    if Path(p).exists() or "+" not in p:
+        return p
+    pieces = p.split("+")
+
+    def split(i: int) -> list[str] | None:
+        # the first split of pieces[i:] into existing files, shortest names first
+        for j in range(i + 1, len(pieces) + 1):
+            name = "+".join(pieces[i:j])
+            if Path(name).exists():
+                rest = [] if j == len(pieces) else split(j)
+                if rest is not None:
+                    return [name] + rest
+        return None
+
+    parts = split(0)
+    if parts is None:
+        raise LogFormatError(f"{p}: no such file, and no split at '+' into existing files")
+    return parts
 
 
 def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
@@ -41,9 +66,20 @@ def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
             logs.append(load_native(p, allow_glitches=allow_glitches))
         else:
             # files of one run joined by time are given as a+b
-            parts = p.split("+") if "+" in p and not Path(p).exists() else p
-            logs.append(logio.read_log(parts, layout, allow_glitches=allow_glitches))
+            logs.append(logio.read_log(_split_parts(p), layout, allow_glitches=allow_glitches))
     return logs
+
+
+def _prior_terms(items: list[str]) -> dict[str, tuple[float, float]]:
+    out = {}
+    for it in items:
+        try:
+            name, rng = it.split("=")
+            mean, sd = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ConfigError(f"--prior-term {it!r}: expected NAME=MEAN:SD") from None
+        out[name.strip()] = (mean, sd)
+    return out
 
 
 def _parse_free(text: str | None) -> tuple[str, ...] | None:
@@ -70,8 +106,18 @@ def _cmd_fit(a) -> int:
     check_file_target(a.out, "--out")
     if a.report:
         check_output_dir(a.report, report.REPORT_KIND, force=a.force, what="--report")
-    logs = _read(a.logs, a.layout, a.allow_glitches)
-    rig = hwp.resolve(a.rig or _layout_rig(a.layout, logs))
+    if a.dataset:
+        ds = dataset.load(a.dataset)
+        logs = ds.read(allow_glitches=a.allow_glitches)
+        logs += _read(a.logs, a.layout, a.allow_glitches) if a.logs else []
+        rig = hwp.resolve(a.rig or ds.rig or _layout_rig(a.layout, logs))
+        sessions = {str(lg.meta.get("session", "")) for lg in logs}
+    elif not a.logs:
+        raise ConfigError("fit needs log files or --dataset")
+    else:
+        logs = _read(a.logs, a.layout, a.allow_glitches)
+        rig = hwp.resolve(a.rig or _layout_rig(a.layout, logs))
+        sessions = {""}
     unexcited = trust.excitation_problems(logs)
     if unexcited:
         raise SolverError(f"nothing to identify: {unexcited[0]}"
@@ -88,9 +134,19 @@ def _cmd_fit(a) -> int:
         val = sum(r[0] for r in refs) / len(refs)
         offset_ref = (val, max(a.offset_sigma, max(r[1] for r in refs)))
         say(f"elevation offset reference from the IMU: {val:+.4f} rad")
+    map_prior = None
+    if a.prior == "on":
+        map_prior = prior.with_overrides(prior.default_prior(rig), _prior_terms(a.prior_term))
+    elif a.prior_term:
+        raise ConfigError("--prior-term needs --prior on")
+    session_offsets = (len(sessions) > 1 if a.session_offsets is None
+                       else a.session_offsets == "on")
     cfg = problem.FitConfig(segment_s=a.segment, max_iter=a.max_iter,
                             hover=not a.no_hover, offset_ref=offset_ref, progress=say,
-                            bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate)
+                            bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate,
+                            arm_rotation=a.arm_rotation == "on", prior=map_prior,
+                            session_offsets=session_offsets,
+                            segment_stride_s=a.segment_stride)
     free = _parse_free(a.free)
     if free is not None:
         cfg = replace(cfg, free=free)
@@ -116,8 +172,12 @@ def _cmd_fit(a) -> int:
               f"{res.solution.iterations} iterations (last stage), "
               f"{say.elapsed:.1f} s wall time")
         for p in res.stats.params:
+            share = ""
+            if p.share is not None and res.solution.prior is not None:
+                by_prior = p.share.get("prior", 0.0) + p.share.get("consistency", 0.0)
+                share = f"   prior share {100 * by_prior:.0f} %"
             print(f"  {p.name:9s} = {p.value:11.5g}  +- {p.std_err:9.3g}   95 % CI "
-                  f"[{p.ci_low:.5g}, {p.ci_high:.5g}]")
+                  f"[{p.ci_low:.5g}, {p.ci_high:.5g}]{share}")
         h = res.hover
         print(f"  hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V")
         for f in res.log_fits:
@@ -126,6 +186,11 @@ def _cmd_fit(a) -> int:
         for w in res.stats.warnings:
             print(f"  warning: {w}")
         print(f"wrote {a.out}" + (f" and {a.report}/" if a.report else ""))
+    if not res.solution.converged:
+        msg = (f"the fit did not converge in {res.solution.iterations} iterations "
+               f"({a.out} says converged = false)")
+        # unaccepted, trust.result_problems refused it above and nothing was written
+        print(f"warning: {msg}; accepted (--accept-unconverged)", file=sys.stderr)
     return 0
 
 
@@ -198,10 +263,13 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog="examples:" + EXAMPLES)
     sub = ap.add_subparsers(dest="cmd", required=True)
     f = sub.add_parser("fit", help="fit parameters to logs", epilog="example:" + EXAMPLES)
-    f.add_argument("logs", nargs="+", help="log files (.mat/.csv with --layout, or .npz)")
+    f.add_argument("logs", nargs="*", help="log files (.mat/.csv with --layout, or .npz); "
+                   "a+b joins the files of one run")
     f.add_argument("--layout", help="layout: shipped name or TOML path")
-    f.add_argument("--rig", help="preset or TOML anchoring the geometry (default: the rig "
-                   "the layout names, else heli_3_10)")
+    f.add_argument("--dataset", help="dataset TOML: files or globs of several sessions, "
+                   "each group with its layout (see ident.dataset)")
+    f.add_argument("--rig", help="preset or TOML anchoring the geometry (default: the "
+                   "dataset's rig, else the rig the layout names, else heli_3_10)")
     f.add_argument("--out", required=True, help="parameter TOML to write")
     f.add_argument("--report", help="folder for plots and stats.json")
     f.add_argument("--structure", default="lag+pendulum", choices=list(fitting.STRUCTURES),
@@ -222,10 +290,26 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--max-travel-rate", type=cli.positive(unit="rad/s"), metavar="RAD_S",
                    help="do not fit samples where the arm turns faster (a spun-up rig)")
     cli.add_force(f)
+    f.add_argument("--arm-rotation", choices=("on", "off"), default="on",
+                   help="the arm's centrifugal and Coriolis terms (k_cf = 1); off: the "
+                   "report's eq. 2 without them")
+    f.add_argument("--prior", choices=("on", "off"), default="on",
+                   help="MAP fit with the documented prior (ident.prior: point-mass inertias, "
+                   "rest elevation, arm consistency); off: the logs alone")
+    f.add_argument("--prior-term", action="append", default=[], metavar="NAME=MEAN:SD",
+                   help="replace one prior term (log-scale parameters: SD relative)")
+    f.add_argument("--session-offsets", choices=("on", "off"),
+                   help="each session its own e_offset (default: on with several sessions)")
+    f.add_argument("--segment-stride", type=cli.positive(unit="s"), metavar="S",
+                   help="spacing of the segment starts, s (above --segment: a quick fit on "
+                   "part of the data)")
+    f.add_argument("--accept-unconverged", action="store_true",
+                   help="exit 0 even when the fit did not converge (it says so)")
     f.set_defaults(func=_cmd_fit)
     v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
     v.add_argument("logs", nargs="+")
-    v.add_argument("--params", required=True, help="parameter TOML (from fit)")
+    v.add_argument("--params", required=True, help="parameter TOML (from fit) or a preset "
+                   f"({', '.join(hwp.PRESETS)})")
     v.add_argument("--layout")
     v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
     v.add_argument("--allow-glitches", action="store_true")
