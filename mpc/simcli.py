@@ -113,7 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="heli-sim", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="example:\n  heli-sim --controller lqri --scenario pitch-step "
-               "--params fit.toml --design report_2019 --out runs/step")
+               "--params fit.toml --design report_2019 --out runs/step\n"
+               "  heli-sim replay LOG --layout L --params fit.toml   (a logged LQR run "
+               "flown again; see heli-sim replay --help)")
     ap.add_argument("--controller", choices=CONTROLLERS, default="lqri")
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="pitch-step")
     ap.add_argument("--params", default="report_2019",
@@ -131,6 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["replay"]:  # heli-sim replay LOG ...: see mpc.replaycli
+        from mpc import replaycli
+
+        return replaycli.main(argv[1:])
     ap = build_parser()
     try:
         args = ap.parse_args(argv)
