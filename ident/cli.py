@@ -5,6 +5,10 @@ Examples::
     heli-ident fit run1.mat run2.mat --layout ksteinsland_part1 --rig heli_3_10 \\
         --out fit.toml --report fit_report
     heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
+    heli-ident validate --params fit.toml --group part1=ksteinsland_part1 p1/*.mat \\
+        --group oct17=ksteinsland_lqr lqr/*.mat        # per session and band
+    heli-ident validate --loso --rig heli_3_10 --structure lag+pendulum \\
+        --group ksteinsland_part1 p1/*.mat --group ksteinsland_lqr lqr/*.mat
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
 
 Exit codes: 0 success, 1 the fit failed, 2 bad input (log, layout, option).
@@ -23,7 +27,7 @@ from hw import params as hwp
 from hw.errors import ConfigError, LogFormatError, SolverError
 from hw.log import load as load_native
 from ident import experiment as xp
-from ident import fitting, problem, report
+from ident import fitting, problem, report, validatecli, validation
 
 EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
 
@@ -102,7 +106,9 @@ def _cmd_fit(a) -> int:
     res = fitting.fit(logs, rig, cfg, structure=structure)
     report.write_params(res, a.out)
     if a.report:
-        report.write_report(res, fitting.experiments(logs, a.max_travel_rate), a.report)
+        exps = fitting.experiments(logs, a.max_travel_rate)
+        report.write_report(res, exps, a.report, extra={
+            "validation": validation.score(res.params, {"fitted": exps}).as_dict()})
     summ = res.summary()
     if a.json:
         print(report.to_json(summ))
@@ -128,7 +134,11 @@ def _fmt(v) -> str:
 
 
 def _cmd_validate(a) -> int:
-    params = hwp.load(a.params)
+    if a.group or a.loso:  # sessions, bands, cross-validation: ident.validatecli
+        return validatecli.run(a, _read, report.to_json)
+    if not a.logs:
+        raise ConfigError("no logs to validate on: give LOG... or --group LAYOUT LOG...")
+    params = hwp.resolve(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
     ref = hwp.resolve(a.reference)
     out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
@@ -145,6 +155,10 @@ def _cmd_validate(a) -> int:
     h = out["hover"]
     print(f"hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V "
           f"({100 * h['rel_error']:+.1f} %)")
+    exps = fitting.experiments(logs, a.max_travel_rate)
+    band_kw = {"e_edges": a.e_bands, "rate_edges": a.rate_bands}
+    validatecli.print_scores(validation.score(params, {"logs": exps}, **band_kw),
+                             validation.score(ref, {"logs": exps}, **band_kw))
     return 0
 
 
@@ -189,14 +203,16 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", action="store_true", help="print the statistics as JSON")
     f.set_defaults(func=_cmd_fit)
     v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
-    v.add_argument("logs", nargs="+")
-    v.add_argument("--params", required=True, help="parameter TOML (from fit)")
+    v.add_argument("logs", nargs="*")
+    v.add_argument("--params", default="report_2019", help="parameter TOML (from fit) or preset")
     v.add_argument("--layout")
     v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
     v.add_argument("--allow-glitches", action="store_true")
     v.add_argument("--max-travel-rate", type=_positive, metavar="RAD_S",
                    help="score only where the arm turns slower")
+    v.add_argument("--max-iter", type=int, default=60, help="with --loso: per fit")
     v.add_argument("--json", action="store_true")
+    validatecli.add_arguments(v, fitting.STRUCTURES)
     v.set_defaults(func=_cmd_validate)
     d = sub.add_parser("demo", help="fit the built-in synthetic demo logs")
     d.add_argument("--out", default="demo_fit")
