@@ -286,7 +286,11 @@ def replay(log: Log, plant: RigParams, controller, *, kind: str = "",
         raise LogFormatError(f"{src}: sample time {log.dt:g} s; a replay runs at the rig's "
                              f"{PLANT_DT} s")
     e_rest = rest_elevation(log)
-    if log["e"][0] > e_rest + 0.01 or np.any(np.abs(w[0, [1, 3, 5]]) > 0.05):
+    # at rest: the head on the table and the angles still over the first 0.1 s (the
+    # logged rates are filter outputs that may still ring from the encoders' zeroing)
+    # (still: within three encoder counts of 1.5e-3 rad; the rig's logs move by two)
+    still = np.ptp(w[:50, [0, 2, 4]], axis=0).max() < 5e-3
+    if log["e"][0] > e_rest + 0.01 or not still:
         raise LogFormatError(f"{src}: the log does not start at rest on the table (e[0] = "
                              f"{log['e'][0]:.3f} rad, lowest {e_rest:.3f} rad); a replay "
                              f"starts from rest")
@@ -341,3 +345,30 @@ def plot(log: Log, res: ReplayResult, path) -> None:
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
     plt.close(fig)
+
+
+def replay_log(log: Log, plant: str | RigParams, *, kind: str | None = None, Q=None, R=None,
+               vs0: float | None = None, design: str | RigParams = "report_2019"
+               ) -> ReplayResult:
+    """:func:`replay` of a log of the group's own design, everything else from the log.
+
+    ``kind`` defaults to :func:`controller_kind`; Q and R to the file name's
+    (:func:`weights_from_name`); ``vs0`` to the layout's; the design is
+    :func:`group_design` of ``design``. ``plant`` is a RigParams or a spec for
+    :func:`plant_for`. Raises ConfigError when Q, R or Vs0 are neither given
+    nor in the log.
+    """
+    src = str(log.meta.get("source", "<log>"))
+    kind = kind or controller_kind(log)
+    named = weights_from_name(src)
+    Q = Q if Q is not None else (named[0] if named else None)
+    R = R if R is not None else (named[1] if named else None)
+    if Q is None or R is None:
+        raise ConfigError(f"{src}: no Q-...-R-... in the file name; give Q and R (--Q, --R)")
+    vs0 = vs0 if vs0 is not None else log.meta.get("vs0_used_by_source")
+    if vs0 is None:
+        raise ConfigError(f"{src}: the layout names no Vs0; give it (--vs0)")
+    des = group_design(float(vs0), design)
+    ctrl = make_controller(kind, des, Q, R)
+    pl = plant if isinstance(plant, RigParams) else plant_for(plant, log)
+    return replay(log, pl, ctrl, kind=kind, design_name=des.name)

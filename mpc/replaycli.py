@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hw import logio
-from hw.errors import ConfigError, HelilabError
+from hw.errors import HelilabError
 from hw.files import atomic_write_text
 from mpc import replay as rp
 
@@ -58,19 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _one(path: str, a) -> tuple[rp.ReplayResult, object]:
     log = logio.read_log(path, a.layout)
-    kind = a.controller or rp.controller_kind(log)
-    named = rp.weights_from_name(path)
-    Q = rp.parse_weights(a.Q, "--Q") if a.Q else (named[0] if named else None)
-    R = rp.parse_weights(a.R, "--R") if a.R else (named[1] if named else None)
-    if Q is None or R is None:
-        raise ConfigError(f"{path}: no Q-...-R-... in the file name; give --Q and --R")
-    vs0 = a.vs0 if a.vs0 is not None else log.meta.get("vs0_used_by_source")
-    if vs0 is None:
-        raise ConfigError(f"{path}: the layout names no Vs0; give --vs0")
-    design = rp.group_design(float(vs0), a.design)
-    ctrl = rp.make_controller(kind, design, Q, R)
-    return rp.replay(log, rp.plant_for(a.params, log), ctrl, kind=kind,
-                     design_name=design.name), log
+    Q = rp.parse_weights(a.Q, "--Q") if a.Q else None
+    R = rp.parse_weights(a.R, "--R") if a.R else None
+    return rp.replay_log(log, a.params, kind=a.controller, Q=Q, R=R, vs0=a.vs0,
+                         design=a.design), log
 
 
 def main(argv: list[str] | None = None) -> int:
