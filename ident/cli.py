@@ -9,6 +9,7 @@ Examples::
         --group oct17=ksteinsland_lqr lqr/*.mat        # per session and band
     heli-ident validate --loso --rig heli_3_10 --structure lag+pendulum \\
         --group ksteinsland_part1 p1/*.mat --group ksteinsland_lqr lqr/*.mat
+    heli-ident design --params fit.toml --out plan   # excitation plan for the LQR+I loop
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
 
 Exit codes: 0 success, 1 the fit failed, 2 bad input (log, layout, option).
@@ -26,8 +27,8 @@ from hw import logio
 from hw import params as hwp
 from hw.errors import ConfigError, LogFormatError, SolverError
 from hw.log import load as load_native
+from ident import designcli, fitting, problem, report, validatecli, validation
 from ident import experiment as xp
-from ident import fitting, problem, report, validatecli, validation
 
 EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
 
@@ -214,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true")
     validatecli.add_arguments(v, fitting.STRUCTURES)
     v.set_defaults(func=_cmd_validate)
+    designcli.add_parser(sub)
     d = sub.add_parser("demo", help="fit the built-in synthetic demo logs")
     d.add_argument("--out", default="demo_fit")
     d.add_argument("--json", action="store_true")
