@@ -56,14 +56,15 @@ class Limits:
 
     p_max: |pitch|, rad; e_min/e_max: true elevation, rad (above the table,
     below the top stop); rate_max: |travel rate|, rad/s; sat_max: the
-    fraction of samples any motor command may spend beyond its clamp.
+    fraction of samples any motor command may spend beyond its clamp (a 0.3 rad
+    pitch step of the report's LQR+I saturates a motor for a few tenths of a second).
     """
 
     p_max: float = 0.6
     e_min: float = -0.4
     e_max: float = 0.4
     rate_max: float = 1.5
-    sat_max: float = 0.05
+    sat_max: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ class Plan:
         return t, r[:, [R.Ref.P, R.Ref.E_DOT]]
 
 
-def part1_like(duration: float = 31.0, seg_s: float = 2.5, p_step: float = 0.3) -> Plan:
+def part1_like(duration: float = 31.0, seg_s: float = 2.5, p_step: float = 0.15) -> Plan:
     """The lab's part-1 manoeuvre in this loop: pitch steps both ways, the elevation held.
 
     Pitch alternates 0, +p_step, 0, -p_step, ... per segment; e_dot_ref stays 0.
@@ -326,3 +327,64 @@ def optimize(params: RigParams, loop, free: tuple[str, ...], *, start: Plan | No
         if not improved:
             break
     return Design(tuple(free), kind, first, best, n_eval)
+
+
+@dataclass(frozen=True)
+class Benefit:
+    """A plan's benefit on a known rig: two fits, one from each flight, compared.
+
+    widths: {param: (start width, designed width)} of the 95 % intervals
+    (natural units); held_out: {"start"/"designed": (3,) 0.5 s change fit %
+    on the held-out logs}; results: the two FitResults; design: the Design.
+    """
+
+    widths: dict[str, tuple[float, float]]
+    held_out: dict[str, np.ndarray]
+    results: dict
+    design: Design
+
+    def as_dict(self) -> dict:
+        return {"ci95_width": {k: {"start": a, "designed": b} for k, (a, b)
+                               in self.widths.items()},
+                "held_out_ahead_change": {k: dict(zip(xp.OUT_NAMES, v.tolist(), strict=True))
+                                          for k, v in self.held_out.items()},
+                "plan": self.design.summary()}
+
+
+def benefit(truth: RigParams, rig: RigParams, make_loop: Callable[[RigParams], object],
+            held_out: list, *, structure: str, start: Plan | None = None,
+            noise: float = 1e-3, kind: str = "D", sweeps: int = 1, limits: Limits = Limits(),
+            max_iter: int = 40, progress: Callable[[str], None] | None = None) -> Benefit:
+    """The designed experiment's benefit on a rig whose truth is known (the synthetic rig).
+
+    1. ``start`` (default :func:`part1_like`) is flown on ``truth`` with the
+       rig's loop ``make_loop(rig)`` (``rig`` a RigParams, the nominal model the
+       loop was designed on), and fitted from ``rig`` with ``structure``;
+    2. a plan of the same length is designed on that fit for the same loop,
+       flown on ``truth`` and fitted;
+    3. both fits' 95 % intervals and their held-out 0.5 s change fit on
+       ``held_out`` (Experiments or Logs of other sessions) are returned.
+
+    Fits are not pruned, so both report every parameter of ``structure``.
+    """
+    from ident import fitting, metrics, problem
+
+    cfg = problem.FitConfig(max_iter=max_iter, progress=None)
+    start = start or part1_like()
+    loop = make_loop(rig)
+    log_a = fly(start, truth, loop, noise=noise, seed=1)
+    fit_a = fitting.fit([log_a], rig, cfg, structure=structure, prune=False)
+    free = tuple(fit_a.solution.free)
+    if progress:
+        progress(f"fitted the start plan's flight: designing on {fit_a.params.name}")
+    des = optimize(fit_a.params, loop, free, start=start, kind=kind, limits=limits,
+                   sweeps=sweeps, sigma=max(noise, 1e-6), progress=progress)
+    log_b = fly(des.best.plan, truth, loop, noise=noise, seed=2)
+    fit_b = fitting.fit([log_b], rig, cfg, structure=structure, prune=False)
+    wa = {p.name: p.ci_high - p.ci_low for p in fit_a.stats.params}
+    wb = {p.name: p.ci_high - p.ci_low for p in fit_b.stats.params}
+    exps = fitting.experiments(held_out)
+    held = {"start": metrics.pooled_fit(fit_a.params, exps).ahead_change,
+            "designed": metrics.pooled_fit(fit_b.params, exps).ahead_change}
+    return Benefit({k: (float(wa[k]), float(wb.get(k, np.nan))) for k in wa}, held,
+                   {"start": fit_a, "designed": fit_b}, des)
