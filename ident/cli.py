@@ -7,6 +7,11 @@ Examples::
     heli-ident fit --dataset ksteinsland.toml --structure lag+pendulum+spring+quad \
         --out fit.toml --report fit_report     # several sessions, one layout per group
     heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
+    heli-ident validate --params fit.toml --group part1=ksteinsland_part1 p1/*.mat \\
+        --group oct17=ksteinsland_lqr lqr/*.mat        # per session and band
+    heli-ident validate --loso --rig heli_3_10 --structure lag+pendulum \\
+        --group ksteinsland_part1 p1/*.mat --group ksteinsland_lqr lqr/*.mat
+    heli-ident design --params fit.toml --out plan   # excitation plan for the LQR+I loop
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
 
 Exit codes: 0 success, 1 the fit failed or did not converge (unless
@@ -28,7 +33,17 @@ from hw import params as hwp
 from hw.errors import ConfigError, LogFormatError, SolverError
 from hw.files import check_file_target, check_output_dir, output_set
 from hw.log import load as load_native
-from ident import dataset, fitting, prior, problem, report, trust
+from ident import (
+    dataset,
+    designcli,
+    fitting,
+    prior,
+    problem,
+    report,
+    trust,
+    validatecli,
+    validation,
+)
 from ident import experiment as xp
 
 EXAMPLES = __doc__.split("Examples::")[1].split("Exit codes")[0]
@@ -161,8 +176,10 @@ def _cmd_fit(a) -> int:
     with output_set(force=a.force) as outs:
         outs.file(a.out, "--out").write_text(report.params_toml(res), encoding="utf-8")
         if a.report:
-            report.fill_report(res, fitting.experiments(logs, a.max_travel_rate),
-                               outs.folder(a.report, report.REPORT_KIND, "--report"))
+            exps = fitting.experiments(logs, a.max_travel_rate)
+            report.fill_report(res, exps, outs.folder(a.report, report.REPORT_KIND, "--report"),
+                               extra={"validation": validation.score(
+                                   res.params, {"fitted": exps}).as_dict()})
     summ = res.summary()
     say.done("fit done")
     if a.json or a.json_out:
@@ -211,6 +228,10 @@ def _fmt(v) -> str:
 
 
 def _cmd_validate(a) -> int:
+    if a.group or a.loso:  # sessions, bands, cross-validation: ident.validatecli
+        return validatecli.run(a, _read, report.to_json)
+    if not a.logs:
+        raise ConfigError("no logs to validate on: give LOG... or --group LAYOUT LOG...")
     params = hwp.resolve(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
     ref = hwp.resolve(a.reference)
@@ -239,6 +260,10 @@ def _cmd_validate(a) -> int:
     h = out["hover"]
     print(f"hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V "
           f"({100 * h['rel_error']:+.1f} %)")
+    exps = fitting.experiments(logs, a.max_travel_rate)
+    band_kw = {"e_edges": a.e_bands, "rate_edges": a.rate_bands}
+    validatecli.print_scores(validation.score(params, {"logs": exps}, **band_kw),
+                             validation.score(ref, {"logs": exps}, **band_kw))
     return 0
 
 
@@ -307,15 +332,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit 0 even when the fit did not converge (it says so)")
     f.set_defaults(func=_cmd_fit)
     v = sub.add_parser("validate", help="fit %% of parameters on held-out logs")
-    v.add_argument("logs", nargs="+")
-    v.add_argument("--params", required=True, help="parameter TOML (from fit) or a preset "
-                   f"({', '.join(hwp.PRESETS)})")
+    v.add_argument("logs", nargs="*")
+    v.add_argument("--params", default="report_2019", help="parameter TOML (from fit) or a "
+                   f"preset ({', '.join(hwp.PRESETS)})")
     v.add_argument("--layout")
     v.add_argument("--reference", default="report_2019", help="side-by-side parameters")
     v.add_argument("--allow-glitches", action="store_true")
     v.add_argument("--max-travel-rate", type=cli.positive(unit="rad/s"), metavar="RAD_S",
                    help="score only where the arm turns slower")
+    v.add_argument("--max-iter", type=cli.count(1, 10000), default=60,
+                   help="with --loso: Gauss-Newton iterations per fit")
+    validatecli.add_arguments(v, fitting.STRUCTURES)
     v.set_defaults(func=_cmd_validate)
+    designcli.add_parser(sub)
     d = sub.add_parser("demo", help="fit the built-in synthetic demo logs")
     d.add_argument("--out", default="demo_fit", help="output folder")
     cli.add_force(d)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -114,7 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="heli-sim", description=__doc__.split("\n\n")[0],
         epilog="example:\n  heli-sim --controller lqri --scenario pitch-step "
-               "--params fit.toml --design report_2019 --out runs/step")
+               "--params fit.toml --design report_2019 --out runs/step\n"
+               "  heli-sim replay LOG --layout L --params fit.toml   (a logged LQR run "
+               "flown again; see heli-sim replay --help)")
     ap.add_argument("--controller", choices=CONTROLLERS, default="lqri")
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="pitch-step")
     ap.add_argument("--params", default="report_2019", help=cli.PARAMS_HELP)
@@ -183,6 +186,11 @@ def _run(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["replay"]:  # heli-sim replay LOG ...: see mpc.replaycli
+        from mpc import replaycli
+
+        return replaycli.main(argv[1:])
     return cli.main("heli-sim", build_parser(), _run, argv)
 
 
