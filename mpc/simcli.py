@@ -6,7 +6,11 @@ Example::
              --design report_2019 --duration 15 --out runs/lqri-step
 
 writes ``runs/lqri-step/log.npz`` (or ``.csv`` with ``--format csv``), a PNG
-plot and ``summary.json``. Exit 0 ok, 1 the run failed, 2 bad usage or input.
+plot and ``summary.json``. The design the lab's tasks vary (PD poles, LQR
+Q and R, the MPC horizon and weights) comes from options or a design TOML
+(``--design design.toml``, see :mod:`mpc.designfile`); the designed gains
+go to ``design.mat`` beside that TOML (else into ``--out``) for MATLAB.
+Exit 0 ok, 1 the run failed, 2 bad usage or input.
 """
 
 from __future__ import annotations
@@ -25,10 +29,10 @@ from hw import references as R
 from hw import sim
 from hw.errors import ConfigError, HelilabError
 from hw.files import atomic_write_text, save_figure
-from mpc import baseline, metrics
+from mpc import baseline, designfile, metrics
 from mpc.controller import MpcController
-from mpc.design import MpcConfig
-from mpc.travel import TravelLQR, travel_mpc
+from mpc.design import Mode, MpcConfig
+from mpc.travel import TravelLQR
 
 SCENARIOS = {
     # the report's pitch step of 17.2 deg (section 3.2), elevation held
@@ -48,20 +52,24 @@ CONTROLLERS = ("pd", "lqr", "lqri", "mpc", "travel-lqr", "travel-mpc")
 ESTIMATORS = ("encoders", "kalman", "imu-raw", "predict")
 
 
-def make_controller(name: str, design: hparams.RigParams, dt: float):
-    """A controller of :data:`CONTROLLERS` designed on ``design``, running every dt s."""
+def make_controller(name: str, design: hparams.RigParams, dt: float,
+                    des: designfile.Design | None = None):
+    """A controller of :data:`CONTROLLERS` designed on ``design``, running every dt s,
+    with the choices of ``des`` (default: the report's)."""
+    des = des or designfile.Design()
+    kw = designfile.controller_kwargs(des, name)
     if name == "pd":
-        return baseline.PDPitch(design, dt=dt)
+        return baseline.PDPitch(design, dt=dt, **kw)
     if name == "lqr":
-        return baseline.LQR(design, dt=dt)
+        return baseline.LQR(design, dt=dt, **kw)
     if name == "lqri":
-        return baseline.LQRI(design, dt=dt)
+        return baseline.LQRI(design, dt=dt, **kw)
     if name == "mpc":
-        return MpcController(design, MpcConfig(dt=dt))
+        return MpcController(design, des.mpc_config(dt))
     if name == "travel-lqr":
         return TravelLQR(design, dt=dt)
     if name == "travel-mpc":
-        return travel_mpc(design, dt=dt)
+        return MpcController(design, des.mpc_config(dt, mode=Mode.TRAVEL))
     raise ConfigError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
 
 
@@ -119,7 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", default="report_2019",
                     help="plant parameters: a preset name or a TOML file (default report_2019)")
     ap.add_argument("--design", default=None,
-                    help="parameters the controller is designed on (default: --params)")
+                    help="parameters the controller is designed on (preset or TOML), or a "
+                         "design TOML ([pd], [lqr], [lqri], [mpc] tables, params = ...); "
+                         "default: --params")
     ap.add_argument("--estimator", choices=ESTIMATORS, default="encoders")
     ap.add_argument("--duration", type=float, default=15.0, help="seconds (default 15)")
     ap.add_argument("--controller-dt", type=float, default=sim.PLANT_DT)
@@ -127,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--format", choices=("npz", "csv"), default="npz")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
+    designfile.add_arguments(ap)
     return ap
 
 
@@ -138,8 +149,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         plant = hparams.resolve(args.params)
-        design = hparams.resolve(args.design) if args.design else plant
-        ctrl = make_controller(args.controller, design, args.controller_dt)
+        des = designfile.from_args(args, args.design)
+        from_file = designfile.is_design_file(args.design)
+        spec = des.params if from_file else args.design
+        design = hparams.resolve(spec) if spec else plant
+        gains = designfile.gains(des, design, args.controller_dt)  # checks the design
+        ctrl = make_controller(args.controller, design, args.controller_dt, des)
         estimator = imu = None
         if args.estimator != "encoders":
             from estimation.factory import make_estimator
@@ -167,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         if not np.all(np.isfinite(log["p"])):
             print("heli-sim: error: the simulation diverged (non-finite pitch)", file=sys.stderr)
             return 1
+        mat = designfile.write_mat(designfile.mat_path_for(args.design) if from_file
+                                   else out / "design.mat", gains, des.source)
+        summary["design_mat"] = str(mat)
         hlog.save(log, out / f"log.{args.format}")
         plot(log, out / "plot.png",
              f"{args.controller} on {plant.name} (design {design.name}): {args.scenario}")
@@ -181,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(summary, indent=2))
     else:
         iae = ", ".join(f"{k} {v:.4f}" for k, v in summary["iae"].items())
-        print(f"heli-sim: wrote {out}/log.{args.format}, plot.png, summary.json (IAE {iae})")
+        print(f"heli-sim: wrote {out}/log.{args.format}, plot.png, summary.json and the gains "
+              f"to {mat} (IAE {iae})")
     return 0
 
 
