@@ -178,6 +178,10 @@ def load_layout(spec: str | os.PathLike | Layout) -> Layout:
 def _loadmat(path: Path) -> dict:
     import scipy.io
 
+    from hw import mat73
+
+    if mat73.is_hdf5(path):  # MATLAB v7.3 (HDF5), the default of newer MATLAB
+        return mat73.loadmat(path)
     try:
         return scipy.io.loadmat(path, squeeze_me=False, struct_as_record=True)
     except (ValueError, OSError, TypeError, IndexError, NotImplementedError) as exc:
