@@ -6,6 +6,7 @@ Examples::
         --out fit.toml --report fit_report
     heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
+    heli-ident inspect run1.mat --layout ksteinsland_part1 --plot run1.png
 
 Exit codes: 0 success, 1 the fit failed, 2 bad input (log, layout, option).
 Progress goes to stderr; ``--json`` prints the machine-readable result on stdout.
@@ -202,6 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="demo_fit")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=_cmd_demo)
+    from ident import inspect
+
+    inspect.add_parser(sub)
     return ap
 
 
