@@ -32,6 +32,10 @@ DEFAULT_UNITS = {
     "p_ref": "rad", "e_ref": "rad", "lambda_ref": "rad", "e_dot_ref": "rad/s",
     "p_acc": "rad", "e_acc": "rad",
     "p_dot_gyro": "rad/s", "e_dot_gyro": "rad/s", "lambda_dot_gyro": "rad/s",
+    "p_c": "rad", "e_c": "rad", "lambda_imu_zero": "rad",
+    "p_hat": "rad", "e_hat": "rad", "lambda_hat": "rad",
+    "p_dot_hat": "rad/s", "e_dot_hat": "rad/s", "lambda_dot_hat": "rad/s",
+    "gamma": "rad s", "zeta": "rad",
 }
 
 
@@ -92,6 +96,44 @@ class Log:
     def matrix(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
         """Signals stacked time-major, shape (N, len(names))."""
         return np.column_stack([self[n] for n in names])
+
+    def to_pandas(self):
+        """A ``pandas.DataFrame``: one float64 column per signal, indexed by time ``t`` (s).
+
+        Units go to ``df.attrs["units"]`` and the provenance to ``df.attrs["meta"]``, so
+        :meth:`from_pandas` gives the same Log back.
+        """
+        import pandas as pd
+
+        df = pd.DataFrame({k: v.copy() for k, v in self.signals.items()},
+                          index=pd.Index(self.t.copy(), name="t"))
+        df.attrs["units"] = dict(self.units)
+        df.attrs["meta"] = dict(self.meta)
+        return df
+
+    @classmethod
+    def from_pandas(cls, df, units: dict[str, str] | None = None,
+                    meta: dict[str, object] | None = None) -> Log:
+        """A Log from a DataFrame indexed by time in s (or with a ``t`` column).
+
+        Every other column becomes a signal (numbers only). ``units``/``meta`` default to
+        ``df.attrs`` (as :meth:`to_pandas` writes them), then to the canonical units.
+        Raises LogFormatError naming the column that is not numeric.
+        """
+        src = (meta or df.attrs.get("meta", {})).get("source", "<DataFrame>")
+        if "t" in df.columns:
+            t, cols = df["t"].to_numpy(dtype=float), [c for c in df.columns if c != "t"]
+        else:
+            t, cols = np.asarray(df.index, dtype=float), list(df.columns)
+        sig = {}
+        for c in cols:
+            try:
+                sig[str(c)] = df[c].to_numpy(dtype=float)
+            except (TypeError, ValueError):
+                raise LogFormatError(f"{src}: column {c!r} is not numeric "
+                                     f"(dtype {df[c].dtype})") from None
+        return cls(t, sig, dict(units if units is not None else df.attrs.get("units", {})),
+                   dict(meta if meta is not None else df.attrs.get("meta", {})))
 
 
 def save(log: Log, path: str | os.PathLike) -> None:

@@ -88,6 +88,13 @@ class FitResult:
         hi = {p.name: p.ci_high for p in self.stats.params}
         return {"provenance": prov, "std_err": se, "ci95_low": lo, "ci95_high": hi}
 
+    def table(self) -> list[dict]:
+        """The estimates as rows (name, value, unit, std_err, ci95_low, ci95_high, rel_std_pct,
+        at_bound, meaning); ``pandas.DataFrame(result.table())`` for a frame."""
+        from ident.figures import parameter_rows
+
+        return parameter_rows(self)
+
 
 def experiments(logs: list[Log | xp.Experiment],
                 travel_rate_max: float | None = None) -> list[xp.Experiment]:

@@ -1,4 +1,5 @@
-"""Writing a fit: the parameter TOML and the report folder (plots, statistics JSON).
+"""Writing a fit: the parameter TOML and the report folder (plots, parameter table,
+statistics JSON).
 
 Every file is written atomically and the report folder is assembled in a
 temporary sibling and renamed into place, so a failed run leaves nothing
@@ -18,7 +19,7 @@ import numpy as np
 
 from hw import params as hwp
 from ident import experiment as xp
-from ident import metrics
+from ident import figures
 
 
 def _jsonable(obj):
@@ -51,37 +52,14 @@ def write_params(result, path: str | os.PathLike) -> None:
              f"{result.structure}, from {len(result.sources)} log(s)", extra=tables)
 
 
-def _plot_log(ex: xp.Experiment, params, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    idx, y, yh = metrics.free_run(params, ex)
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
-    y0, y1, yh1 = metrics.ahead(params, ex)
-    h = int(round(0.5 / ex.dt))
-    starts = [k for a, b in xp._runs(ex.usable) for k in range(a, b - h, int(round(0.25 / ex.dt)))]
-    for c, ax in enumerate(axes):
-        ax.plot(ex.t, ex.y[:, c], color="k", lw=0.8, label="measured")
-        if idx.size:
-            ax.plot(ex.t[idx], yh[:, c], color="tab:blue", lw=0.8, alpha=0.6, label="free run")
-        if starts:
-            ts = ex.t[np.array(starts) + h]
-            ax.plot(ts, yh1[:, c], ".", color="tab:red", ms=3, label="0.5 s ahead")
-        ax.set_ylabel(f"{xp.OUT_NAMES[c]} [rad]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(ex.name)
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
 def write_report(result, exps: list[xp.Experiment], out_dir: str | os.PathLike,
                  extra: dict | None = None) -> Path:
-    """Plots of measured vs simulated angles per log and ``stats.json``; returns the folder."""
+    """The report folder; returns it.
+
+    Per log ``NN_<stem>.png`` (measured against model, :func:`ident.figures.compare`);
+    ``residuals.png`` (:func:`ident.figures.residuals`); ``parameters.png`` and
+    ``parameters.md`` (estimates with 95 % intervals); ``stats.json``.
+    """
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
@@ -89,7 +67,12 @@ def write_report(result, exps: list[xp.Experiment], out_dir: str | os.PathLike,
         for i, ex in enumerate(exps):
             stem = "".join(ch if ch.isalnum() or ch in "-_." else "_"
                            for ch in Path(ex.name).stem)
-            _plot_log(ex, result.params, tmp / f"{i:02d}_{stem}.png")
+            figures.compare(ex, result.params).savefig(tmp / f"{i:02d}_{stem}.png", dpi=90)
+        figures.residuals(result).savefig(tmp / "residuals.png", dpi=90)
+        figures.parameters(result).savefig(tmp / "parameters.png", dpi=90)
+        (tmp / "parameters.md").write_text(
+            f"# Parameters: structure {result.structure}\n\n"
+            + figures.parameter_markdown(result))
         data = result.summary() | (extra or {})
         (tmp / "stats.json").write_text(to_json(data))
         if out.exists():
