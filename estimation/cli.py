@@ -38,16 +38,6 @@ R_RIG = np.array([
 Q_RIG = np.diag([5.3e-7, 1.25e-5, 5.3e-7, 1.25e-5, 9.0e-8, 4.85e-5])
 
 
-def _figure(rows: int, cols: int = 1, height: float = 2.2):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(rows, cols, figsize=(8, height * rows), squeeze=False)
-    return plt, fig, axes[:, 0]
-
-
 def _cmd_noise(a: argparse.Namespace) -> int:
     from estimation import noise
     from estimation.convert import Y_LOG_NAMES
@@ -71,15 +61,9 @@ def _cmd_noise(a: argparse.Namespace) -> int:
         print(f"{nm:16s} {np.sqrt(rep.R[i, i]):10.3e} {rep.flatness[i]:9.3f} {w.q:11.1f} "
               f"{w.p_value:8.2g} {'yes' if w.white else 'no'}")
     if a.plot:
-        plt, fig, axes = _figure(len(Y_LOG_NAMES))
-        for i, nm in enumerate(Y_LOG_NAMES):
-            axes[i].semilogy(rep.freqs, rep.psd[i])
-            axes[i].set_ylabel(nm)
-        axes[-1].set_xlabel("frequency (Hz)")
-        axes[0].set_title(f"Welch PSD, {Path(a.log).name}")
-        fig.tight_layout()
-        save_figure(fig, Path(a.plot), dpi=110)
-        plt.close(fig)
+        from estimation import plots
+
+        save_figure(plots.psd(rep, f"Welch PSD, {Path(a.log).name}"), Path(a.plot), dpi=110)
     if a.json:
         out = {"log": str(a.log), "layout": a.layout, "signals": list(Y_LOG_NAMES),
                "n_samples": rep.n_samples, "rate_hz": rep.rate_hz, "detrend_s": a.detrend,
@@ -132,17 +116,11 @@ def _cmd_filter(a: argparse.Namespace) -> int:
     nis_mean = float(np.mean(score.run.nis / score.run.nis_dof)) if score.run.nis.size else 0.0
     print(f"mean NIS per measured row: {nis_mean:.3f} (1 for a consistent filter)")
     if a.plot:
-        plt, fig, axes = _figure(4)
-        for ax, i in zip(axes, (0, 1, 2, 3), strict=True):
-            ax.plot(log.t, score.truth[:, i], "k", lw=0.8, label="encoders")
-            ax.plot(log.t, score.raw[:, i], color="0.7", lw=0.5, label="raw IMU")
-            ax.plot(log.t, score.run.x[:, i], "C0", lw=0.9, label="Kalman")
-            ax.set_ylabel(offline.STATE_NAMES[i])
-        axes[0].legend(loc="upper right", fontsize=8)
-        axes[-1].set_xlabel("t (s)")
-        fig.tight_layout()
-        save_figure(fig, Path(a.plot), dpi=110)
-        plt.close(fig)
+        from estimation import plots
+
+        save_figure(plots.filter_run(log.t, score.truth, score.raw, score.run.x,
+                                     offline.STATE_NAMES, title=Path(a.log).name),
+                    Path(a.plot), dpi=110)
     if a.json:
         out = {"log": str(a.log), "layout": a.layout, "design": design.name,
                "calibration": a.calibration, "skip_s": a.skip, "n_scored": score.n,

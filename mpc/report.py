@@ -1,4 +1,5 @@
-"""The comparison's outputs: metrics table (Markdown, JSON), plots (PNG), one HTML page.
+"""The comparison's outputs: metrics table (Markdown, JSON), plots (PNG), one HTML page
+(Jinja2, ``templates/compare.html``).
 
 Every file is written atomically (temp file + rename), so a failed run
 never leaves a half-written output.
@@ -6,7 +7,6 @@ never leaves a half-written output.
 
 from __future__ import annotations
 
-import html
 import json
 import math
 from pathlib import Path
@@ -43,6 +43,16 @@ def check(r: ScenarioResult) -> dict:
                 "ok": bool(beats and within), "iae_ratio": ratio}
     agree = abs(ratio - 1.0) <= AGREE_REL
     return {"kind": "inactive", "agree": agree, "ok": bool(agree), "iae_ratio": ratio}
+
+
+def verdict(c: dict) -> str:
+    """The words of one :func:`check` result, as the checks tables print them."""
+    if c["kind"] == "active":
+        what = (f"MPC {'beats' if c['mpc_beats_lqr'] else 'does not beat'} LQR, pitch "
+                f"{'within' if c['pitch_within_margin'] else 'BEYOND'} margin")
+    else:
+        what = "agree" if c["agree"] else "DIFFER"
+    return f"{'ok' if c['ok'] else 'NOT MET'}: {what}"
 
 
 def to_json(results: list[ScenarioResult], meta: dict) -> dict:
@@ -101,13 +111,8 @@ def to_markdown(results: list[ScenarioResult], meta: dict) -> str:
         c = check(r)
         if not c:
             continue
-        if c["kind"] == "active":
-            what = (f"MPC {'beats' if c['mpc_beats_lqr'] else 'does not beat'} LQR, pitch "
-                    f"{'within' if c['pitch_within_margin'] else 'BEYOND'} margin")
-        else:
-            what = "agree" if c["agree"] else "DIFFER"
         lines.append(f"| {r.scenario.name} | {c['kind']} | {c['iae_ratio']:.3f} | "
-                     f"{'ok' if c['ok'] else 'NOT MET'}: {what} |")
+                     f"{verdict(c)} |")
     lines += ["", "## MPC step time (update + solve + read, wall clock)", "",
               "| scenario | " + " | ".join(TIMING_KEYS) + " |",
               "|---|" + "---|" * len(TIMING_KEYS)]
@@ -120,57 +125,101 @@ def to_markdown(results: list[ScenarioResult], meta: dict) -> str:
     return "\n".join(lines)
 
 
-def plot(result: ScenarioResult, path: Path, p_max: float) -> None:
-    """PNG of one scenario: tracked outputs, pitch with its limit, motor commands."""
-    import matplotlib
+def _unit(signal: str) -> str:
+    from hw.log import DEFAULT_UNITS
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return DEFAULT_UNITS.get(signal.removeprefix("x_"), "")
+
+
+def figure(result: ScenarioResult, p_max: float):
+    """One scenario: tracked outputs with their references, pitch with its limit, motor
+    commands with the clamp; a :class:`matplotlib.figure.Figure` (no pyplot)."""
+    from matplotlib.figure import Figure
 
     sc = result.scenario
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig = Figure(figsize=(9, 10))
+    axes = fig.subplots(4, 1, sharex=True)
     colors = {MPC: "tab:blue", LQR: "tab:orange"}
-    for ctrl, log in result.logs.items():
+    for k, (ctrl, log) in enumerate(result.logs.items()):
         s, t = log.signals, log.t
         lab = ctrl if ctrl == MPC else result.lqr_name
         for ax, (y, r) in zip(axes[:2], sc.channels, strict=True):
             ax.plot(t, s[y], color=colors[ctrl], label=lab)
-            ax.plot(t, s[r], color="k", lw=0.8, ls="--")
-            ax.set_ylabel(y)
+            if k == 0:
+                ax.plot(t, s[r], color="k", lw=0.8, ls="--", label=f"reference {r}")
+            ax.set_ylabel(f"{y.removeprefix('x_')} [{_unit(y)}]")
         axes[2].plot(t, s["x_p"], color=colors[ctrl], label=lab)
         axes[3].plot(t, s["Vf"], color=colors[ctrl], lw=0.8, label=f"{lab} Vf")
         axes[3].plot(t, s["Vb"], color=colors[ctrl], lw=0.8, ls=":", label=f"{lab} Vb")
-    for v in (-p_max, p_max):
-        axes[2].axhline(v, color="r", lw=0.8, ls="--")
-    axes[2].set_ylabel("p (rad), limit dashed")
-    axes[3].axhline(5.0, color="r", lw=0.8, ls="--")
-    axes[3].axhline(-5.0, color="r", lw=0.8, ls="--")
-    axes[3].set_ylabel("command V")
-    axes[3].set_xlabel("t (s)")
+    for v, lab in ((-p_max, f"soft limit +-{p_max:g} rad"), (p_max, None)):
+        axes[2].axhline(v, color="r", lw=0.8, ls="--", label=lab)
+    axes[2].set_ylabel("pitch p [rad]")
+    for v, lab in ((5.0, "motor clamp +-5 V"), (-5.0, None)):
+        axes[3].axhline(v, color="r", lw=0.8, ls="--", label=lab)
+    axes[3].set_ylabel("motor command [V]")
+    axes[3].set_xlabel("t [s]")
     axes[0].set_title(f"{sc.title} (plant {result.plant})")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    save_figure(fig, path, dpi=80)
-    plt.close(fig)
+    return fig
 
 
-def to_html(results: list[ScenarioResult], markdown: str, pngs: dict[str, str]) -> str:
-    """One page: the metrics tables (as preformatted Markdown) and every plot."""
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>MPC vs LQR</title>",
-             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
-             "pre{font-size:11px;overflow-x:auto}</style></head><body>",
-             "<h1>MPC vs LQR on the nonlinear plant</h1>",
-             f"<pre>{html.escape(markdown)}</pre>"]
+def plot(result: ScenarioResult, path: Path, p_max: float) -> None:
+    """PNG of :func:`figure`, written atomically."""
+    save_figure(figure(result, p_max), path, dpi=80)
+
+
+METRIC_HEADERS = ("controller", "IAE (primary)", "IAE (2nd)", "overshoot", "settling [s]",
+                  "ss error", "saturated [s]", "max |p| [rad]", "p violation [rad]",
+                  "e violation [rad]", "effort [V^2 s]")
+
+
+def _metric_rows(r: ScenarioResult) -> list[list[str]]:
+    ch = [c[0] for c in r.scenario.channels]
+    rows = []
+    for ctrl in (MPC, LQR):
+        m = r.metrics[ctrl]
+        rows.append([ctrl if ctrl == MPC else r.lqr_name, _f(m.iae[ch[0]]), _f(m.iae[ch[1]]),
+                     _f(m.overshoot, "{:.1%}"), _f(m.settling, "{:.2f}"), _f(m.ss_error),
+                     _f(m.sat_time, "{:.3f}"), _f(m.max_abs_p, "{:.3f}"),
+                     _f(m.p_violation, "{:.3f}"), _f(m.e_violation, "{:.3f}"),
+                     _f(m.effort, "{:.2f}")])
+    return rows
+
+
+def _check_rows(results: list[ScenarioResult]) -> list[dict]:
+    out = []
     for r in results:
-        parts.append(f"<h2>{html.escape(r.scenario.name)}: {html.escape(r.scenario.title)}</h2>")
-        if r.skipped:
-            parts.append(f"<p>{html.escape(r.note)}</p>")
-        elif r.scenario.name in pngs:
-            parts.append(f"<img src='{html.escape(pngs[r.scenario.name])}' width='900'>")
-    parts.append("</body></html>")
-    return "\n".join(parts)
+        c = check(r)
+        if c:
+            out.append({"name": r.scenario.name, "kind": c["kind"],
+                        "ratio": f"{c['iae_ratio']:.3f}", "result": verdict(c),
+                        "ok": bool(c["ok"])})
+    return out
+
+
+def to_html(results: list[ScenarioResult], meta: dict, pngs: dict[str, str]) -> str:
+    """One HTML page (Jinja2, ``mpc/templates/compare.html``): the run's settings, the checks,
+    each scenario's metrics table and plot, the MPC timing."""
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.PackageLoader("mpc", "templates"),
+                             autoescape=jinja2.select_autoescape(["html"]),
+                             undefined=jinja2.StrictUndefined)
+    scen = []
+    for r in results:
+        scen.append({"name": r.scenario.name, "title": r.scenario.title, "plant": r.plant,
+                     "skipped": r.skipped, "note": r.note,
+                     "png": pngs.get(r.scenario.name, ""),
+                     "rows": [] if r.skipped else _metric_rows(r)})
+    timing = [(r.scenario.name, [_f(r.mpc_timing.get(k), "{:.4g}") for k in TIMING_KEYS])
+              for r in results if not r.skipped]
+    return env.get_template("compare.html").render(
+        meta=meta, soft_margin=SOFT_MARGIN, agree=f"{AGREE_REL:.0%}",
+        checks=_check_rows(results), scenarios=scen, metric_headers=METRIC_HEADERS,
+        timing_keys=TIMING_KEYS, timing=timing)
 
 
 def write_all(results: list[ScenarioResult], out: Path, meta: dict, p_max: float) -> dict:
@@ -186,7 +235,7 @@ def write_all(results: list[ScenarioResult], out: Path, meta: dict, p_max: float
     data = to_json(results, meta)
     atomic_write_text(out / "metrics.md", md)
     atomic_write_text(out / "metrics.json", json.dumps(data, indent=2, default=_default))
-    atomic_write_text(out / "index.html", to_html(results, md, pngs))
+    atomic_write_text(out / "index.html", to_html(results, meta, pngs))
     return data
 
 

@@ -87,19 +87,18 @@ def metrics_dict(m: metrics.RunMetrics) -> dict:
             for k, v in asdict(m).items()}
 
 
-def plot(log: hlog.Log, path: Path, title: str) -> None:
-    import matplotlib
+def figure(log: hlog.Log, title: str):
+    """The run's pitch, elevation rate, angles and commands; a Figure (no pyplot)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    fig = Figure(figsize=(9, 9))
+    ax = fig.subplots(4, 1, sharex=True)
     ax[0].plot(log.t, np.degrees(log["p"]), label="p")
     ax[0].plot(log.t, np.degrees(log["p_ref"]), "--", label="p_ref")
     ax[0].set_ylabel("pitch [deg]")
     ax[1].plot(log.t, log["e_dot"], label="e_dot")
     ax[1].plot(log.t, log["e_dot_ref"], "--", label="e_dot_ref")
-    ax[1].set_ylabel("elev. rate [rad/s]")
+    ax[1].set_ylabel("e_dot [rad/s]")
     ax[2].plot(log.t, np.degrees(log["e"]), label="e (encoder)")
     ax[2].plot(log.t, np.degrees(log["lambda"]), label="lambda")
     ax[2].set_ylabel("angle [deg]")
@@ -112,8 +111,12 @@ def plot(log: hlog.Log, path: Path, title: str) -> None:
         a.legend(loc="upper right", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
+    return fig
+
+
+def plot(log: hlog.Log, path: Path, title: str) -> None:
+    """PNG of :func:`figure`, written atomically."""
+    save_figure(figure(log, title), path, dpi=110)
 
 
 def build_parser() -> argparse.ArgumentParser:
