@@ -13,6 +13,7 @@ Examples::
         --group ksteinsland_part1 p1/*.mat --group ksteinsland_lqr lqr/*.mat
     heli-ident design --params fit.toml --out plan   # excitation plan for the LQR+I loop
     heli-ident demo --out demo_fit       # synthetic rig, no files needed
+    heli-ident inspect run1.mat --layout ksteinsland_part1 --plot run1.png
 
 Exit codes: 0 success, 1 the fit failed or did not converge (unless
 --accept-unconverged), 2 bad input (log, layout, option).
@@ -349,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="demo_fit", help="output folder")
     cli.add_force(d)
     d.set_defaults(func=_cmd_demo)
+    from ident import inspect
+
+    inspect.add_parser(sub)
     return ap
 
 

@@ -103,6 +103,13 @@ class FitResult:
 def _toml_key(name: str) -> str:
     return '"' + name.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
+    def table(self) -> list[dict]:
+        """The estimates as rows (name, value, unit, std_err, ci95_low, ci95_high, rel_std_pct,
+        at_bound, meaning); ``pandas.DataFrame(result.table())`` for a frame."""
+        from ident.figures import parameter_rows
+
+        return parameter_rows(self)
+
 
 def experiments(logs: list[Log | xp.Experiment],
                 travel_rate_max: float | None = None) -> list[xp.Experiment]:

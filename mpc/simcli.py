@@ -8,8 +8,11 @@ Example::
 writes ``runs/lqri-step/log.npz`` (or ``.csv`` with ``--format csv``), a PNG
 plot and ``summary.json``, built whole in a temporary folder and renamed into
 place. ``--params`` is the plant (as in ``heli-compare``), ``--design`` what
-the controller is designed on. Exit 0 ok, 1 the run failed, 2 bad usage or
-input.
+the controller is designed on: parameters, or the design the lab's tasks vary
+(PD poles, LQR Q and R, the MPC horizon and weights) from options or a design
+TOML (``--design design.toml``, see :mod:`mpc.designfile`); the designed gains
+go to ``design.mat`` beside that TOML (else into ``--out``) for MATLAB.
+Exit 0 ok, 1 the run failed, 2 bad usage or input.
 """
 
 from __future__ import annotations
@@ -28,10 +31,10 @@ from hw import params as hparams
 from hw import references as R
 from hw.errors import ConfigError, SolverError
 from hw.files import check_output_dir, output_dir, save_figure
-from mpc import baseline, metrics
+from mpc import baseline, designfile, metrics
 from mpc.controller import MpcController
-from mpc.design import MpcConfig
-from mpc.travel import TravelLQR, travel_mpc
+from mpc.design import Mode, MpcConfig
+from mpc.travel import TravelLQR
 
 SCENARIOS = {
     # the report's pitch step of 17.2 deg (section 3.2), elevation held
@@ -51,20 +54,24 @@ CONTROLLERS = ("pd", "lqr", "lqri", "mpc", "travel-lqr", "travel-mpc")
 ESTIMATORS = ("encoders", "kalman", "imu-raw", "predict")
 
 
-def make_controller(name: str, design: hparams.RigParams, dt: float):
-    """A controller of :data:`CONTROLLERS` designed on ``design``, running every dt s."""
+def make_controller(name: str, design: hparams.RigParams, dt: float,
+                    des: designfile.Design | None = None):
+    """A controller of :data:`CONTROLLERS` designed on ``design``, running every dt s,
+    with the choices of ``des`` (default: the report's)."""
+    des = des or designfile.Design()
+    kw = designfile.controller_kwargs(des, name)
     if name == "pd":
-        return baseline.PDPitch(design, dt=dt)
+        return baseline.PDPitch(design, dt=dt, **kw)
     if name == "lqr":
-        return baseline.LQR(design, dt=dt)
+        return baseline.LQR(design, dt=dt, **kw)
     if name == "lqri":
-        return baseline.LQRI(design, dt=dt)
+        return baseline.LQRI(design, dt=dt, **kw)
     if name == "mpc":
-        return MpcController(design, MpcConfig(dt=dt))
+        return MpcController(design, des.mpc_config(dt))
     if name == "travel-lqr":
         return TravelLQR(design, dt=dt)
     if name == "travel-mpc":
-        return travel_mpc(design, dt=dt)
+        return MpcController(design, des.mpc_config(dt, mode=Mode.TRAVEL))
     raise ConfigError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
 
 
@@ -82,19 +89,18 @@ def metrics_dict(m: metrics.RunMetrics) -> dict:
             for k, v in asdict(m).items()}
 
 
-def plot(log: hlog.Log, path: Path, title: str) -> None:
-    import matplotlib
+def figure(log: hlog.Log, title: str):
+    """The run's pitch, elevation rate, angles and commands; a Figure (no pyplot)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    fig = Figure(figsize=(9, 9))
+    ax = fig.subplots(4, 1, sharex=True)
     ax[0].plot(log.t, np.degrees(log["p"]), label="p")
     ax[0].plot(log.t, np.degrees(log["p_ref"]), "--", label="p_ref")
     ax[0].set_ylabel("pitch [deg]")
     ax[1].plot(log.t, log["e_dot"], label="e_dot")
     ax[1].plot(log.t, log["e_dot_ref"], "--", label="e_dot_ref")
-    ax[1].set_ylabel("elev. rate [rad/s]")
+    ax[1].set_ylabel("e_dot [rad/s]")
     ax[2].plot(log.t, np.degrees(log["e"]), label="e (encoder)")
     ax[2].plot(log.t, np.degrees(log["lambda"]), label="lambda")
     ax[2].set_ylabel("angle [deg]")
@@ -107,8 +113,12 @@ def plot(log: hlog.Log, path: Path, title: str) -> None:
         a.legend(loc="upper right", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
+    return fig
+
+
+def plot(log: hlog.Log, path: Path, title: str) -> None:
+    """PNG of :func:`figure`, written atomically."""
+    save_figure(figure(log, title), path, dpi=110)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,7 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="pitch-step")
     ap.add_argument("--params", default="report_2019", help=cli.PARAMS_HELP)
     ap.add_argument("--design", default=None,
-                    help="parameters the controller is designed on (default: --params)")
+                    help="parameters the controller is designed on (preset or TOML), or a "
+                         "design TOML ([pd], [lqr], [lqri], [mpc] tables, params = ...); "
+                         "default: --params")
     ap.add_argument("--estimator", choices=ESTIMATORS, default="encoders")
     ap.add_argument("--duration", type=cli.positive(MAX_DURATION, "s"), default=15.0,
                     help="simulated time, s")
@@ -133,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--format", choices=("npz", "csv"), default="npz")
     ap.add_argument("--out", required=True, help="output folder")
     cli.add_force(ap)
+    designfile.add_arguments(ap)
     return ap
 
 
@@ -145,11 +158,15 @@ KIND = "heli-sim run"
 
 def _run(args) -> int:
     plant = hparams.resolve(args.params)
-    design = hparams.resolve(args.design) if args.design else plant
+    des = designfile.from_args(args, args.design)
+    from_file = designfile.is_design_file(args.design)
+    spec = des.params if from_file else args.design
+    design = hparams.resolve(spec) if spec else plant
     if args.controller.startswith("travel") != (args.scenario == "travel-step"):
         raise ConfigError("travel-step goes with travel-lqr or travel-mpc, and only them")
     out = check_output_dir(args.out, KIND, force=args.force)
-    ctrl = make_controller(args.controller, design, args.controller_dt)
+    gains = designfile.gains(des, design, args.controller_dt)  # checks the design
+    ctrl = make_controller(args.controller, design, args.controller_dt, des)
     estimator = imu = None
     if args.estimator != "encoders":
         from estimation.factory import make_estimator
@@ -170,7 +187,11 @@ def _run(args) -> int:
     if not np.all(np.isfinite(log["p"])):
         raise SolverError("the simulation diverged (non-finite pitch); nothing written",
                           "diverged")
+    # the gains go beside a design TOML (a file of their own), else into the run's folder
+    mat_beside = designfile.mat_path_for(args.design) if from_file else None
+    summary["design_mat"] = str(mat_beside or Path(args.out) / "design.mat")
     with output_dir(out, KIND, force=args.force) as tmp:
+        designfile.write_mat(mat_beside or tmp / "design.mat", gains, des.source)
         hlog.save(log, tmp / f"log.{args.format}")
         plot(log, tmp / "plot.png",
              f"{args.controller} on {plant.name} (design {design.name}): {args.scenario}")
@@ -180,8 +201,8 @@ def _run(args) -> int:
         cli.emit_json(args, summary)
     if not args.json:
         iae = ", ".join(f"{k} {v:.4f}" for k, v in summary["iae"].items())
-        print(f"heli-sim: wrote {args.out}/log.{args.format}, plot.png, summary.json "
-              f"(IAE {iae})")
+        print(f"heli-sim: wrote {args.out}/log.{args.format}, plot.png, summary.json and the "
+              f"gains to {summary['design_mat']} (IAE {iae})")
     return 0
 
 
