@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="MPC move-blocking length, loop steps of 2 ms")
     ap.add_argument("--n-blocks", type=int, default=MpcConfig.n_blocks,
                     help="MPC number of blocks (horizon = block x n-blocks x 2 ms)")
+    ap.add_argument("--controller", action="append", choices=("mpc-c", "lqri-c"), default=[],
+                    help="run this one as exported C (mpc.cexport) in place of the Python "
+                         "one; repeatable")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return ap
 
@@ -79,13 +82,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[{i + 1}/{n}] {name}", file=sys.stderr, flush=True)
 
     try:
-        results = run_all(scs, design, other, cfg, progress=progress)
+        results = run_all(scs, design, other, cfg, progress=progress,
+                          c_code=tuple(args.controller))
         meta = {"design": design.name, "other_plant": other.name,
                 "mpc": f"{cfg.n_blocks} blocks x {cfg.block} steps of {cfg.dt * 1e3:g} ms "
                        f"(horizon {cfg.horizon:g} s), p_max {cfg.p_max:g} rad, "
                        f"soft weight {cfg.soft_weight:g}",
                 "machine": f"{platform.machine()} {platform.python_version()}",
-                "timing": "wall clock of each MPC step on this machine, shared CPU"}
+                "timing": "wall clock of each MPC step on this machine, shared CPU",
+                "c_code": list(args.controller)}
         data = write_all(results, out, meta, cfg.p_max)
     except (HelilabError, OSError) as exc:
         print(f"heli-compare: failed: {exc}", file=sys.stderr)

@@ -52,25 +52,43 @@ def _estimators(name: str | None, design: RigParams, seed: int):
     return make_estimator(name, design, seed=seed, fast=True)
 
 
-def controllers(sc: Scenario, design: RigParams, cfg: MpcConfig | None = None):
-    """(MPC, LQR baseline) of a scenario, both designed on ``design``."""
+def controllers(sc: Scenario, design: RigParams, cfg: MpcConfig | None = None,
+                c_code: tuple[str, ...] = ()):
+    """(MPC, LQR baseline) of a scenario, both designed on ``design``.
+
+    ``c_code``: which of them run as exported C ("mpc-c", "lqri-c"; see
+    :mod:`mpc.cexport`); in the travel loop "lqri-c" is its inner LQR+I.
+    """
     base = cfg or MpcConfig()
     if sc.loop == Loop.TRAVEL:
         mcfg = MpcConfig(**{**base.__dict__, "mode": Mode.TRAVEL, "Q": None})
-        return MpcController(design, mcfg), TravelLQR(design, p_lim=mcfg.p_max)
-    mcfg = MpcConfig(**{**base.__dict__, "mode": Mode.PITCH_ERATE})
-    return MpcController(design, mcfg), LQRI(design)
+        mpc, lqr = MpcController(design, mcfg), TravelLQR(design, p_lim=mcfg.p_max)
+    else:
+        mcfg = MpcConfig(**{**base.__dict__, "mode": Mode.PITCH_ERATE})
+        mpc, lqr = MpcController(design, mcfg), LQRI(design)
+    if c_code:
+        from mpc.cexport.factory import c_controller
+
+        if "mpc-c" in c_code:
+            mpc = c_controller("mpc-c", design, mcfg)
+            mpc.cfg = mcfg  # the scores read the limits from it
+        if "lqri-c" in c_code:
+            if isinstance(lqr, TravelLQR):
+                lqr.inner = c_controller("lqri-c", design)
+            else:
+                lqr = c_controller("lqri-c", design)
+    return mpc, lqr
 
 
 def run_scenario(sc: Scenario, design: RigParams, other: RigParams,
-                 cfg: MpcConfig | None = None) -> ScenarioResult:
+                 cfg: MpcConfig | None = None, c_code: tuple[str, ...] = ()) -> ScenarioResult:
     """Run ``sc`` with both controllers; ``other`` is the mismatched plant."""
     plant = plant_for(sc, design, other)
     # the encoder offset is a calibration read off the rig at rest, not a model
     # parameter to get wrong: the controllers know the plant's (the MPC needs
     # it for the true elevation of its soft limit; the LQR does not use it)
     design = design.with_(e_offset=plant.e_offset)
-    mpc, lqr = controllers(sc, design, cfg)
+    mpc, lqr = controllers(sc, design, cfg, c_code)
     rc = sc.run_config(plant)
     metrics, logs = {}, {}
     for name, ctrl in ((MPC, mpc), (LQR, lqr)):
@@ -87,11 +105,11 @@ def run_scenario(sc: Scenario, design: RigParams, other: RigParams,
 
 
 def run_all(scenarios, design: RigParams, other: RigParams, cfg: MpcConfig | None = None,
-            progress=None) -> list[ScenarioResult]:
+            progress=None, c_code: tuple[str, ...] = ()) -> list[ScenarioResult]:
     """Run every scenario in order; ``progress(i, n, name)`` is called before each."""
     out = []
     for i, sc in enumerate(scenarios):
         if progress is not None:
             progress(i, len(scenarios), sc.name)
-        out.append(run_scenario(sc, design, other, cfg))
+        out.append(run_scenario(sc, design, other, cfg, c_code))
     return out

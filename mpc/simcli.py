@@ -44,7 +44,8 @@ SCENARIOS = {
     "travel-step": lambda: R.References(lam=R.step(1.0, 1.0) + R.step(-1.0, 16.0)),
 }
 
-CONTROLLERS = ("pd", "lqr", "lqri", "mpc", "travel-lqr", "travel-mpc")
+CONTROLLERS = ("pd", "lqr", "lqri", "mpc", "travel-lqr", "travel-mpc",
+               "mpc-c", "lqri-c", "lqr-c")  # *-c: the exported C controller (mpc.cexport)
 ESTIMATORS = ("encoders", "kalman", "imu-raw", "predict")
 
 
@@ -62,6 +63,10 @@ def make_controller(name: str, design: hparams.RigParams, dt: float):
         return TravelLQR(design, dt=dt)
     if name == "travel-mpc":
         return travel_mpc(design, dt=dt)
+    if name.endswith("-c"):
+        from mpc.cexport.factory import c_controller
+
+        return c_controller(name, design, MpcConfig(dt=dt), dt=dt)
     raise ConfigError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
 
 

@@ -1,0 +1,231 @@
+"""Write a designed controller as a self-contained C tree and build it.
+
+The tree (``--out DIR`` of ``heli-ctrl export``)::
+
+    heli_ctrl.h        the API (the hand-written runtime)
+    heli_ctrl.c        the runtime: estimator, linear law or MPC around the QP
+    heli_ctrl_dims.h   sizes of this design (generated)
+    heli_ctrl_data.c   the design's numbers (generated, data.py)
+    osqp/              OSQP's own generated solver for the condensed QP (MPC only:
+                       ``OSQP.codegen``, embedded mode 1, vector parameters)
+    Makefile           plain gcc build: libheli_ctrl.a, libheli_ctrl.so
+    export.json        what was exported, from which parameters
+
+The MPC's QP is generated from the very OSQP workspace the Python
+controller set up (:class:`mpc.qp.CondensedQp`), before any solve, so the
+generated solver starts where the Python one starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from hw.errors import ConfigError, SolverError
+from hw.native import c_compiler
+from hw.params import RigParams
+from mpc.cexport import data
+
+CONTROLLERS = ("mpc", "lqri", "lqr")
+ESTIMATORS = ("none", "kalman")
+KALMAN_GAINS = ("gap", "periodic", "time-varying")
+RUNTIME = ("heli_ctrl.h", "heli_ctrl.c")
+LIB = "libheli_ctrl.so"
+#: Compiler flags of every build: C99, warnings, no contraction of a*b+c into
+#: fused multiply-adds (targets with FMA would otherwise round differently from
+#: the design's reference arithmetic).
+CFLAGS = "-O2 -std=c99 -Wall -Wextra -ffp-contract=off -fPIC"
+
+
+@dataclass(frozen=True)
+class ExportSpec:
+    """What to export: controller, estimator, the MPC's config, the IMU unit's seed."""
+
+    controller: str = "mpc"
+    estimator: str = "none"
+    kalman_gain: str = "gap"
+    mpc: object = None  # mpc.design.MpcConfig or None (defaults)
+    seed: int = 0
+
+    def check(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.kalman_gain not in KALMAN_GAINS:
+            raise ConfigError(f"kalman gain must be one of {KALMAN_GAINS}, "
+                              f"got {self.kalman_gain!r}")
+
+
+def make_objects(design: RigParams, spec: ExportSpec):
+    """(controller, estimator or None, imu or None): the Python objects of ``spec``."""
+    from mpc import baseline
+    from mpc.controller import MpcController
+    from mpc.design import MpcConfig
+
+    spec.check()
+    if spec.controller == "mpc":
+        ctrl = MpcController(design, spec.mpc or MpcConfig())
+    elif spec.controller == "lqri":
+        ctrl = baseline.LQRI(design)
+    else:
+        ctrl = baseline.LQR(design)
+    est = imu = None
+    if spec.estimator == "kalman":
+        est, imu = kalman_estimator(design, spec.kalman_gain, spec.seed)
+    return ctrl, est, imu
+
+
+def kalman_estimator(design: RigParams, gain: str, seed: int):
+    """The loop's Kalman estimator (calibrated as :func:`estimation.factory.make_estimator`)
+    with the gain form ``gain``; returns (estimator, imu)."""
+    from estimation import kalman
+    from estimation.estimators import KalmanEstimator
+    from estimation.factory import make_estimator
+
+    est, imu = make_estimator("kalman", design, seed=seed, fast=(gain == "gap"))
+    if gain == "periodic":
+        pattern = kalman.nominal_pattern(imu.config.rate_hz)
+        gains = kalman.periodic_gains(est.model, pattern)
+        est = KalmanEstimator(est.model, design, est.bias, gains=gains)
+        est.filter = kalman.FixedGainFilter(est.model, gains, phase=True)
+    return est, imu
+
+
+def makefile(has_mpc: bool) -> str:
+    osqp = ("OSQP_SRC = $(wildcard osqp/src/*.c) osqp/heli_qp_workspace.c\n"
+            "INCLUDES = -I. -Iosqp -Iosqp/inc/public -Iosqp/inc/private\n") if has_mpc else (
+            "OSQP_SRC =\nINCLUDES = -I.\n")
+    return f"""# Plain build of the exported controller (gcc, any C99 compiler).
+#   make            libheli_ctrl.a (link into the real-time model) and libheli_ctrl.so
+#   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O2 -std=c99 -ffp-contract=off"  cross build
+CC ?= gcc
+CFLAGS ?= {CFLAGS}
+{osqp}SRC = heli_ctrl.c heli_ctrl_data.c $(OSQP_SRC)
+OBJ = $(SRC:.c=.o)
+
+all: libheli_ctrl.a {LIB}
+
+%.o: %.c
+\t$(CC) $(CFLAGS) $(INCLUDES) -c $< -o $@
+
+libheli_ctrl.a: $(OBJ)
+\tar rcs $@ $^
+
+{LIB}: $(OBJ)
+\t$(CC) -shared -Wl,-Bsymbolic -o $@ $^ -lm
+
+clean:
+\trm -f $(OBJ) libheli_ctrl.a {LIB}
+
+.PHONY: all clean
+"""
+
+
+def _runtime_text(name: str) -> str:
+    return resources.files("mpc.cexport").joinpath(name).read_text()
+
+
+def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dict:
+    """Write the C tree of ``ctrl`` behind ``est`` into ``out`` (created, must be empty
+    or hold a previous export). Returns the provenance written to export.json."""
+    tables = data.build_tables(design, ctrl, est)
+    has_mpc = tables.dims.get("HELI_MPC_N", 0) > 0
+    out.mkdir(parents=True, exist_ok=True)
+    stale = [p.name for p in out.iterdir() if p.name not in _OURS]
+    if stale and not (out / "export.json").exists():
+        raise ConfigError(f"--out {out} holds files helilab did not write ({stale[0]} ...); "
+                          "give an empty or new folder")
+    for name in RUNTIME:
+        (out / name).write_text(_runtime_text(name))
+    text = json.dumps(provenance, sort_keys=True)
+    (out / "heli_ctrl_dims.h").write_text(data.dims_header(tables))
+    (out / "heli_ctrl_data.c").write_text(data.data_source(tables, text))
+    if has_mpc:
+        qdir = out / "osqp"
+        if qdir.exists():
+            shutil.rmtree(qdir)
+        ctrl.qp.solver.codegen(str(qdir), parameters="vectors", extension_name=None,
+                               prefix="heli_qp_", force_rewrite=True)
+        for extra in ("emosqp.c", "Makefile"):  # OSQP's demo program: not part of the build
+            (qdir / extra).unlink(missing_ok=True)
+    (out / "Makefile").write_text(makefile(has_mpc))
+    info = {**provenance, "dims": {k: int(tables.dims.get(k, 0)) for k in data.DIM_NAMES}}
+    (out / "export.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    return info
+
+
+_OURS = {"heli_ctrl.h", "heli_ctrl.c", "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp",
+         "Makefile", "export.json", LIB, "libheli_ctrl.a", "heli_ctrl.o", "heli_ctrl_data.o"}
+
+
+def build(out: Path, target: str = LIB) -> Path:
+    """Run ``make`` in an exported tree; returns the built library."""
+    if shutil.which("make") is None:
+        raise SolverError("no make found: install make (and gcc) to build the export")
+    res = subprocess.run(["make", "-s", f"CC={c_compiler()}", target], cwd=out,
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SolverError(f"building {out}/{target} failed: {res.stderr.strip()[-2000:]}")
+    return out / target
+
+
+def export(design: RigParams, spec: ExportSpec, out: Path, *, build_lib: bool = True,
+           params_name: str = "") -> dict:
+    """Export ``spec`` designed on ``design`` into the folder ``out``, and build it."""
+    ctrl, est, _ = make_objects(design, spec)
+    prov = {"controller": spec.controller, "estimator": spec.estimator,
+            "kalman_gain": spec.kalman_gain if spec.estimator == "kalman" else None,
+            "design": design.name, "params": params_name, "imu_seed": spec.seed,
+            "mpc": _mpc_dict(ctrl) if spec.controller == "mpc" else None}
+    info = write_tree(Path(out), design, ctrl, est, prov)
+    if build_lib:
+        build(Path(out))
+    return info
+
+
+def _mpc_dict(ctrl) -> dict:
+    c = ctrl.cfg
+    return {"mode": c.mode.name, "block": c.block, "n_blocks": c.n_blocks, "p_max": c.p_max,
+            "e_limits": list(c.e_limits) if c.e_limits is not None else None,
+            "soft_weight": c.soft_weight, "prestabilize": c.prestabilize, "du_max": c.du_max}
+
+
+def cached_build(design: RigParams, ctrl, est, cache: Path | None = None) -> Path:
+    """Export ``ctrl``/``est`` into a cache folder keyed by the tables' content and build it.
+
+    For the binding: the same design is exported and compiled once per machine.
+    Returns the export folder.
+    """
+    from hw.native import cache_dir
+
+    tables = data.build_tables(design, ctrl, est)
+    key_src = data.dims_header(tables) + data.data_source(tables, "")
+    key_src += "".join(_runtime_text(n) for n in RUNTIME) + c_compiler() + CFLAGS
+    if hasattr(ctrl, "qp"):  # the QP's matrices and settings live in OSQP's workspace
+        key_src += ctrl.qp.A.tobytes().hex() + ctrl.qp.H.tobytes().hex()
+        key_src += json.dumps(ctrl.cfg.osqp, sort_keys=True)
+    key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
+    root = (cache or cache_dir()) / "ctrl"
+    folder = root / key
+    if (folder / LIB).exists():
+        return folder
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}."))
+    try:
+        write_tree(tmp, design, ctrl, est, {"cache_key": key})
+        build(tmp)
+        try:
+            tmp.rename(folder)
+        except OSError:  # built at the same time elsewhere: keep theirs
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder
