@@ -1,0 +1,66 @@
+"""The exported MPC (OSQP's generated solver inside) equals the Python MPC."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hw.sim import NativePlant, run, run_loop
+from mpc.compare import controllers
+from mpc.design import OSQP_SETTINGS, MpcConfig
+from tests.cexport.conftest import scenario_setup
+
+#: Same QP data (the generated workspace is the Python one's), same OSQP code,
+#: same settings and warm start: the iterates differ only by the order of a few
+#: sums, and every step takes the same iterations, so the commands agree to
+#: ~3e-13 V (measured); the issue asks 1e-6 V.
+TOL_V = 1e-6
+
+
+def _both(name, duration, cfg=None, c_ctrl=None):
+    """(Python log, C log, Python MPC, C MPC) of one scenario of heli-compare."""
+    sc, plant, design, rc = scenario_setup(name, duration)
+    py, _ = controllers(sc, design, cfg)
+    fresh, _ = controllers(sc, design, cfg)  # exported before any solve
+    c = c_ctrl(design, fresh)
+    lp = run(plant, py, rc)
+    lc = run_loop(NativePlant(plant), plant, c, rc)
+    return lp, lc, py, c
+
+
+def _assert_same(lp, lc, py, c):
+    np.testing.assert_allclose(np.column_stack([lc["Vf"], lc["Vb"]]),
+                               np.column_stack([lp["Vf"], lp["Vb"]]), rtol=0, atol=TOL_V)
+    st, rec = py.stats(), c.records()
+    np.testing.assert_array_equal(rec[:, 0], st.source)  # which fallback acted
+    np.testing.assert_array_equal(rec[:, 1], st.cause)
+    np.testing.assert_array_equal(rec[:, 2], st.iters)  # QP iterations, step by step
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ("pitch_large", "pitch_erate_large", "travel_large"))
+def test_mpc_equals_python_over_60s(name, c_ctrl):
+    """Clamp, both soft limits, and the travel mode: the scenarios that drive limits."""
+    lp, lc, py, c = _both(name, 60.0, c_ctrl=c_ctrl)
+    _assert_same(lp, lc, py, c)
+    v = np.column_stack([lc["Vf"], lc["Vb"]])
+    assert v.max() <= 5.0 and v.min() >= -5.0  # report_2019's clamp
+
+
+@pytest.mark.parametrize("max_iter, eps, blocks, source",
+                         [(5, 1e-3, (25, 30), 1), (2, 1e-14, (2, 2), 2)])
+def test_fallback_chain_equals_python(max_iter, eps, blocks, source, c_ctrl):
+    """An iteration cap fails solves: 5 iterations fail a few, which the plan covers;
+    2 iterations at an unreachable tolerance fail many, and an 8 ms plan soon runs
+    out: the LQR fallback (integrators held). Counted alike."""
+    cfg = MpcConfig(block=blocks[0], n_blocks=blocks[1], soft_dense=min(8, blocks[1]),
+                    osqp={**OSQP_SETTINGS, "max_iter": max_iter, "eps_abs": eps,
+                          "eps_rel": eps})
+    lp, lc, py, c = _both("pitch_large", 3.0, cfg, c_ctrl)
+    _assert_same(lp, lc, py, c)
+    src = py.stats().source
+    assert np.sum(src == source) >= 3, np.bincount(src)
+    counts = c.counters()
+    assert counts[0] == src.size
+    np.testing.assert_array_equal(counts[1:5], np.bincount(src, minlength=4)[:4])
+    assert counts[6 + 1] == np.sum(py.stats().cause == 1)  # MAX_ITER
