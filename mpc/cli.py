@@ -50,6 +50,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-blocks", type=cli.count(1, 1_000_000), default=MpcConfig.n_blocks,
                     help="MPC number of blocks (horizon = block x n-blocks x 2 ms)")
     cli.add_force(ap)
+    ap.add_argument("--controller", action="append", choices=("mpc-c", "lqri-c"), default=[],
+                    help="run this one as exported C (mpc.cexport) in place of the Python "
+                         "one; repeatable")
     return ap
 
 
@@ -75,13 +78,14 @@ def _run(args) -> int:
     def progress(i, n, name):
         prog.step(i, n, text=name)
 
-    results = run_all(scs, design, other, cfg, progress=progress)
+    results = run_all(scs, design, other, cfg, progress=progress, c_code=tuple(args.controller))
     meta = {"design": design.name, "other_plant": other.name,
             "mpc": f"{cfg.n_blocks} blocks x {cfg.block} steps of {cfg.dt * 1e3:g} ms "
                    f"(horizon {cfg.horizon:g} s), p_max {cfg.p_max:g} rad, "
                    f"soft weight {cfg.soft_weight:g}",
             "machine": f"{platform.machine()} {platform.python_version()}",
-            "timing": "wall clock of each MPC step on this machine, shared CPU"}
+            "timing": "wall clock of each MPC step on this machine, shared CPU",
+            "c_code": list(args.controller)}
     with output_dir(out, KIND, force=args.force) as tmp:
         data = write_all(results, tmp, meta, cfg.p_max)
     failed = [r.scenario.name for r in results if check(r) and not check(r)["ok"]]
