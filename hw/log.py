@@ -117,11 +117,16 @@ def save(log: Log, path: str | os.PathLike) -> None:
 
 
 def load(path: str | os.PathLike) -> Log:
-    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row)."""
+    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row),
+    or a rig session log (:mod:`hw.rig.session`)."""
     path = Path(path)
     if not path.exists():
         raise LogFormatError(f"{path}: log file not found")
     if path.suffix == ".npz":
+        from hw.rig import session  # lazy: hw.rig imports this module
+
+        if session.is_session(path):  # a rig session, written in blocks
+            return session.read(path)
         try:
             with np.load(path, allow_pickle=False) as z:
                 t = z["t"]

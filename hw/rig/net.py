@@ -1,0 +1,95 @@
+"""UDP sockets with kernel receive time stamps, and the tick clock of a 500 Hz loop.
+
+The kernel stamps each datagram when it reaches the socket (``SO_TIMESTAMPNS``,
+CLOCK_REALTIME), so a loop can tell the time a packet waited for it (the
+process was preempted or busy) from the time it spent on the packet.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import struct
+import sys
+import time
+
+from hw.errors import ConfigError
+
+_TS = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; asm-generic/socket.h), which the
+#: socket module does not export; None elsewhere (no kernel stamps).
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+_ANC = socket.CMSG_SPACE(_TS.size)
+#: Receive buffer: a few hundred samples, so a preempted reader loses nothing.
+RCVBUF = 1 << 18
+
+
+def open_udp(host: str = "127.0.0.1", port: int = 0, *, timeout: float | None = 0.05
+             ) -> socket.socket:
+    """A UDP socket bound to (host, port) with kernel time stamps on receive.
+
+    port 0 picks a free port (read it from ``sock.getsockname()[1]``).
+    Raises ConfigError when the address cannot be bound.
+    """
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+        if SO_TIMESTAMPNS is not None:
+            s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        s.bind((host, port))
+    except OSError as exc:
+        s.close()
+        raise ConfigError(f"cannot bind UDP {host}:{port} ({exc.strerror or exc})") from None
+    s.settimeout(timeout)
+    return s
+
+
+def recv_stamped(sock: socket.socket, size: int = 2048):
+    """(data, addr, kernel arrival time in ns CLOCK_REALTIME or 0); raises on timeout."""
+    data, anc, _flags, addr = sock.recvmsg(size, _ANC)
+    for level, kind, raw in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = _TS.unpack(raw[:_TS.size])
+            return data, addr, sec * 1_000_000_000 + nsec
+    return data, addr, 0
+
+
+def realtime_ns() -> int:
+    """CLOCK_REALTIME in ns: the clock of the kernel's receive stamps."""
+    return time.clock_gettime_ns(time.CLOCK_REALTIME)
+
+
+def wait_until(deadline_ns: int, spin_ns: int = 300_000) -> None:
+    """Sleep until ``spin_ns`` before ``deadline_ns`` (perf_counter_ns), then spin.
+
+    Sleeping alone wakes up to a scheduler tick late on a loaded machine;
+    the last fraction of a millisecond is spent polling the clock instead.
+    """
+    now = time.perf_counter_ns()
+    if deadline_ns - now > spin_ns:
+        time.sleep((deadline_ns - now - spin_ns) * 1e-9)
+    while time.perf_counter_ns() < deadline_ns:
+        pass
+
+
+def try_realtime(priority: int = 10) -> str:
+    """Ask for SCHED_FIFO at ``priority``; returns what the process got (never raises).
+
+    Only worth it for loops that block most of the time (the server) or spin
+    a small fraction of each period (the stand-in rig).
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (OSError, AttributeError) as exc:
+        return f"SCHED_OTHER (SCHED_FIFO refused: {exc})"
+
+
+def parse_port(text: str | int) -> int:
+    try:
+        port = int(text)
+    except (TypeError, ValueError):
+        port = -1
+    if not 0 < port < 65536:
+        raise ConfigError(f"port must be an integer in 1..65535, got {text!r}")
+    return port

@@ -1,0 +1,496 @@
+"""The server side of the rig bridge: receive -> controller step -> answer, 500 times a second.
+
+For each measurement datagram the loop checks it (:mod:`hw.rig.packet`;
+bad ones are counted by cause and dropped, never acted on), tracks the
+sequence numbers (gaps and reorders are counted; a packet older than the
+newest one seen is stale and dropped), clips the references to the rig's
+envelope, runs the estimator (optional) and the chain of controllers, clips
+the voltages to [v_min, v_max] and answers. A controller that raises,
+returns None or a non-finite value hands over to the next one of the chain
+(MPC -> LQR -> hover -> zero), counted per level. Every answered sample is
+one row of the session log (:mod:`hw.rig.session`), with its timing.
+
+Real-time code never raises: the loop catches everything a controller does,
+and stops cleanly on SIGINT/SIGTERM, on a sample or time budget, or after
+an idle time, answering with the safe voltages and closing the log.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from hw import model
+from hw.errors import ConfigError
+from hw.params import E_STOP, RigParams
+from hw.references import REF_NAMES
+from hw.rig import net
+from hw.rig import packet as pk
+from hw.rig.session import SessionWriter
+from hw.sim import MEAS_NAMES
+
+IMU_COLUMNS = ("imu_gx", "imu_gy", "imu_gz", "imu_ax", "imu_ay", "imu_az")
+LATE_NS = 2_000_000  # an answer later than one 2 ms period is late
+
+
+# --- the rig's envelope ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Envelope:
+    """Bounds on the references the rig accepts (rad, rad/s); see :func:`envelope_of`."""
+
+    p_max: float
+    e_dot_max: float
+    e_min: float
+    e_max: float
+    lambda_max: float
+
+    def clip(self, r: np.ndarray) -> bool:
+        """Clip r (4,) [p_ref, e_dot_ref, lambda_ref, e_ref] in place; True if it changed."""
+        lo = (-self.p_max, -self.e_dot_max, -self.lambda_max, self.e_min)
+        hi = (self.p_max, self.e_dot_max, self.lambda_max, self.e_max)
+        changed = False
+        for i in range(4):
+            v = r[i]
+            if v < lo[i]:
+                r[i] = lo[i]
+                changed = True
+            elif v > hi[i]:
+                r[i] = hi[i]
+                changed = True
+        return changed
+
+
+#: Elevation-rate references beyond this are not flown (rad/s): the report's
+#: joystick steps stay within 0.3 rad/s.
+E_DOT_REF_MAX = 0.5
+#: Share of the stop-to-stop elevation range a reference may use.
+E_MARGIN = 0.8
+#: Travel references beyond two turns each way are operator mistakes, rad.
+LAMBDA_REF_MAX = 4 * math.pi
+
+
+def envelope_of(params: RigParams) -> Envelope:
+    """The rig's reference envelope from its parameters.
+
+    Pitch: the motors must still hold the helicopter up, Vs0 / cos(p) <= 2
+    v_max (eq. 7a tilted by the pitch), with 20 % of that angle kept in
+    reserve. Elevation (encoder): within 80 % of the stops +-E_STOP of the
+    true elevation, shifted by e_offset. Elevation rate and travel: the
+    fixed bounds :data:`E_DOT_REF_MAX` and :data:`LAMBDA_REF_MAX`.
+    """
+    ratio = min(1.0, params.Vs0 / (2.0 * params.v_max))
+    p_max = 0.8 * math.acos(ratio)
+    e_true = E_MARGIN * E_STOP
+    return Envelope(p_max=p_max, e_dot_max=E_DOT_REF_MAX, e_min=-e_true - params.e_offset,
+                    e_max=e_true - params.e_offset, lambda_max=LAMBDA_REF_MAX)
+
+
+# --- the chain of controllers ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Stage:
+    """One controller of the fallback chain.
+
+    ``step(t, x_hat, r) -> [Vf, Vb]`` (V; None or non-finite = failed);
+    x_hat (6,) in the encoder coordinates of :class:`hw.sim.Meas`, r (4,).
+    ``reset()`` starts it from its initial state (a new run).
+    """
+
+    name: str
+    step: Callable[[float, np.ndarray, np.ndarray], object]
+    reset: Callable[[], None] | None = None
+
+
+def last_resort(params: RigParams) -> list[Stage]:
+    """The end of every chain: the hover voltages (eq. 7a), then zero volts."""
+    hover = model.hover_input(params)
+    zero = np.zeros(2)
+    return [Stage("hover", lambda t, x, r: hover), Stage("zero", lambda t, x, r: zero)]
+
+
+# --- configuration and counters ----------------------------------------------------------
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """What the loop listens on, its limits and when it stops.
+
+    watchdog_s: no measurement for this long -> the server reports a link
+    loss (and resets the controllers when samples resume). safe: [Vf, Vb]
+    answered when not armed and at the stop (V). Stops on the first of
+    max_samples (answered samples), duration_s (wall time from the first
+    sample) and idle_s (no datagram for that long after the first); None =
+    no limit. block_rows: session-log rows per block.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 18500
+    v_min: float = -5.0
+    v_max: float = 5.0
+    safe: tuple[float, float] = (0.0, 0.0)
+    watchdog_s: float = 0.05
+    max_samples: int | None = None
+    duration_s: float | None = None
+    idle_s: float | None = None
+    block_rows: int = 500
+    realtime: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.v_min < self.v_max:
+            raise ConfigError(f"v_min must be < v_max, got {self.v_min} >= {self.v_max}")
+        for s in self.safe:
+            if not self.v_min <= s <= self.v_max:
+                raise ConfigError(f"safe voltage {s} V is outside [{self.v_min}, "
+                                  f"{self.v_max}] V")
+        if not self.watchdog_s > 0:
+            raise ConfigError(f"watchdog_s must be > 0 s, got {self.watchdog_s}")
+
+
+@dataclass
+class LinkStats:
+    """Counters of one session (the session log's metadata ``link``)."""
+
+    received: int = 0
+    answered: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: {r.name.lower(): 0
+                                                              for r in pk.Reject})
+    gaps: int = 0  # events: a sequence number jumped ahead
+    missing: int = 0  # sequence numbers skipped by those jumps
+    stale: int = 0  # arrived after a newer one: dropped (reordered or duplicate)
+    recovered: int = 0  # stale ones that had been counted missing (reordered, not lost)
+    late: int = 0  # answered more than 2 ms after the datagram reached the socket
+    late_causes: dict[str, int] = field(default_factory=lambda: {
+        "queued": 0, "controller": 0, "preempted_in_step": 0, "send": 0})
+    late_samples: list = field(default_factory=list)  # [seq, latency us, cause] (first 200)
+    levels: dict[str, int] = field(default_factory=dict)  # answers per chain stage
+    stage_failures: dict[str, int] = field(default_factory=dict)
+    estimator_failures: int = 0
+    v_clipped: int = 0
+    ref_clipped: int = 0
+    not_armed: int = 0
+    rig_watchdog: int = 0  # WATCHDOG flag rising edges reported by the rig
+    rig_missed: int = 0  # MISSED flags: the rig did not get an answer in time
+    link_lost: int = 0  # server-side watchdog: silence longer than watchdog_s
+    restarts: int = 0  # RESET flags after a silence: a new run of the rig model
+    stop_reason: str = ""
+    stop_answer_sent: bool = False
+
+    def summary(self) -> dict:
+        d = asdict(self)
+        d["lost"] = self.missing - self.recovered
+        return d
+
+
+# --- the loop ----------------------------------------------------------------------------
+
+COLUMNS_BASE = (("t", "seq", "flags") + MEAS_NAMES + IMU_COLUMNS + REF_NAMES
+                + ("Vf", "Vb", "Vs", "Vd", "Vf_ctrl", "Vb_ctrl", "level", "status", "gap",
+                   "lat_us", "queue_us", "step_us", "step_cpu_us"))
+HAT_COLUMNS = tuple(f"{n}_hat" for n in MEAS_NAMES)
+UNITS = {"seq": "1", "flags": "1", "level": "1", "status": "1", "gap": "1", "Vf_ctrl": "V",
+         "Vb_ctrl": "V", "lat_us": "us", "queue_us": "us", "step_us": "us",
+         "step_cpu_us": "us", "imu_gx": "rad/s", "imu_gy": "rad/s", "imu_gz": "rad/s",
+         "imu_ax": "m/s^2", "imu_ay": "m/s^2", "imu_az": "m/s^2"}
+
+
+class Server:
+    """The 500 Hz loop of one session (see the module docstring).
+
+    Parameters
+    ----------
+    config : ServerConfig.
+    chain : the controllers, best first, usually ending in :func:`last_resort`.
+    envelope : the reference bounds (:func:`envelope_of`).
+    log_path : the session ``.npz`` to create, or None for no log.
+    estimator : ``observe(t, u_prev (2,), meas (6,), imu (6,) or None) -> x_hat (6,)``;
+        None feeds the encoder measurement to the controllers as it is.
+    meta : provenance for the session log's header.
+    """
+
+    def __init__(self, config: ServerConfig, chain: list[Stage], envelope: Envelope,
+                 log_path=None, estimator: Callable | None = None,
+                 estimator_reset: Callable[[], None] | None = None, meta: dict | None = None):
+        if not chain:
+            raise ConfigError("the controller chain is empty")
+        self.cfg = config
+        self.chain = list(chain)
+        self.envelope = envelope
+        self.estimator = estimator
+        self.estimator_reset = estimator_reset
+        self.stats = LinkStats(levels={s.name: 0 for s in self.chain} | {"safe": 0},
+                               stage_failures={s.name: 0 for s in self.chain})
+        self.columns = list(COLUMNS_BASE) + (list(HAT_COLUMNS) if estimator else [])
+        self._col = {c: i for i, c in enumerate(self.columns)}
+        self.sock = net.open_udp(config.host, config.port, timeout=0.02)
+        self.port = self.sock.getsockname()[1]
+        self.meta = dict(meta or {}) | {"server": {"host": config.host, "port": self.port},
+                                        "chain": [s.name for s in self.chain],
+                                        "envelope": asdict(envelope), "config": asdict(config)}
+        self.log = (SessionWriter(log_path, self.columns, units=UNITS, meta=self.meta,
+                                  block_rows=config.block_rows) if log_path else None)
+        self._stop = threading.Event()
+        self.sched = "SCHED_OTHER"
+
+    def request_stop(self, reason: str = "requested") -> None:
+        if not self._stop.is_set():
+            self.stats.stop_reason = reason
+        self._stop.set()
+
+    def _reset_all(self) -> None:
+        for s in self.chain:
+            if s.reset is not None:
+                try:
+                    s.reset()
+                except Exception:  # noqa: BLE001 - a failing reset must not stop the loop
+                    self.stats.stage_failures[s.name] += 1
+        if self.estimator_reset is not None:
+            try:
+                self.estimator_reset()
+            except Exception:  # noqa: BLE001
+                self.stats.estimator_failures += 1
+
+    def _control(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, int]:
+        """The first chain stage that answers with two finite numbers, and its level."""
+        for level, s in enumerate(self.chain):
+            try:
+                u = s.step(t, x_hat, r)
+                if u is not None:
+                    u = np.asarray(u, dtype=float)
+                    if u.shape == (2,) and math.isfinite(u[0]) and math.isfinite(u[1]):
+                        return u, level
+            except Exception:  # noqa: BLE001 - real-time code never raises: fall back
+                pass
+            self.stats.stage_failures[s.name] += 1
+        return np.asarray(self.cfg.safe, dtype=float), pk.SAFE_LEVEL
+
+    def serve(self, ready: Callable[[int], None] | None = None) -> LinkStats:
+        """Run until a stop condition; returns the counters (also in the log's metadata).
+
+        ``ready(port)`` is called once the socket listens.
+        """
+        cfg, st = self.cfg, self.stats
+        handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handlers[sig] = signal.signal(
+                    sig, lambda s, f: self.request_stop(signal.Signals(s).name))
+        if cfg.realtime:
+            self.sched = net.try_realtime()
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again: collections stay short
+        gc.disable()
+        if ready:
+            ready(self.port)
+        try:
+            self._loop()
+        finally:
+            gc.enable()
+            gc.unfreeze()
+            self._finish()
+            for sig, h in handlers.items():
+                signal.signal(sig, h)
+        return st
+
+    def _loop(self) -> None:
+        cfg, st, env, col = self.cfg, self.stats, self.envelope, self._col
+        dec = np.empty(pk.DECODED_SIZE)
+        r = np.empty(4)
+        u_prev = np.asarray(self.cfg.safe, dtype=float)
+        vmin, vmax = cfg.v_min, cfg.v_max
+        safe = np.asarray(cfg.safe, dtype=float)
+        wd_ns = int(cfg.watchdog_s * 1e9)
+        newest = -1
+        missing: set[int] = set()
+        last_rx = 0
+        first_rx = 0
+        silent = False
+        rig_wd = False
+        self._addr = None
+        self._last_seq = 0
+        sock = self.sock
+        perf = time.perf_counter_ns
+        thread_ns = time.thread_time_ns
+        rt = net.realtime_ns
+        c_t, c_seq, c_flags = col["t"], col["seq"], col["flags"]
+        c_meas = slice(col["p"], col["p"] + 6)
+        c_imu = slice(col["imu_gx"], col["imu_gx"] + 6)
+        c_ref = slice(col["p_ref"], col["p_ref"] + 4)
+        c_hat = col.get("p_hat")
+        while not self._stop.is_set():
+            try:
+                data, addr, k_ns = net.recv_stamped(sock)
+            except TimeoutError:
+                now = perf()
+                if first_rx and not silent and now - last_rx > wd_ns:
+                    silent = True
+                    st.link_lost += 1
+                    print(f"heli-rig: no measurement for {cfg.watchdog_s * 1e3:.0f} ms "
+                          f"(link lost after seq {newest})", file=sys.stderr, flush=True)
+                self._check_budget(now, first_rx, last_rx)
+                continue
+            except InterruptedError:
+                continue
+            except OSError:
+                continue
+            t_ret = perf()
+            rt_ret = rt()
+            st.received += 1
+            why = pk.decode_into(data, dec)
+            if why:
+                st.rejected[pk.Reject(why).name.lower()] += 1
+                continue
+            seq = int(dec[pk.D_SEQ])
+            flags = int(dec[pk.D_FLAGS])
+            gap = 0
+            if flags & pk.Flag.RESET and silent:
+                # a new run of the rig model: it restarts its sequence after a silence
+                st.restarts += 1
+                newest = -1
+                missing.clear()
+            if newest >= 0 and seq <= newest:
+                st.stale += 1
+                if seq in missing:
+                    missing.discard(seq)
+                    st.recovered += 1
+                continue
+            if newest >= 0 and seq > newest + 1:
+                gap = seq - newest - 1
+                st.gaps += 1
+                st.missing += gap
+                if gap < 1000:
+                    missing.update(range(newest + 1, seq))
+            if flags & pk.Flag.RESET or silent:
+                self._reset_all()
+            silent = False
+            newest = seq
+            self._addr = addr
+            self._last_seq = seq
+            if not first_rx:
+                first_rx = t_ret
+            last_rx = t_ret
+            if flags & pk.Flag.MISSED:
+                st.rig_missed += 1
+            wd = bool(flags & pk.Flag.WATCHDOG)
+            if wd and not rig_wd:
+                st.rig_watchdog += 1
+            rig_wd = wd
+            t = dec[pk.D_T]
+            meas = dec[pk.D_MEAS]
+            r[:] = dec[pk.D_REF]
+            status = 0
+            if env.clip(r):
+                status |= pk.Status.REF_CLIPPED
+                st.ref_clipped += 1
+            if gap:
+                status |= pk.Status.GAP
+            imu = dec[pk.D_IMU] if flags & pk.Flag.IMU_VALID else None
+            s0 = perf()
+            c0 = thread_ns()
+            x_hat = meas
+            if not flags & pk.Flag.ARMED:
+                u, level = safe, pk.SAFE_LEVEL
+                status |= pk.Status.SAFE
+                st.not_armed += 1
+            else:
+                if self.estimator is not None:
+                    try:
+                        xh = np.asarray(self.estimator(t, u_prev, meas.copy(), imu),
+                                        dtype=float)
+                        if xh.shape == (6,) and np.isfinite(xh).all():
+                            x_hat = xh
+                        else:
+                            st.estimator_failures += 1
+                    except Exception:  # noqa: BLE001 - fall back to the encoders
+                        st.estimator_failures += 1
+                u, level = self._control(t, x_hat, r)
+            c1 = thread_ns()
+            s1 = perf()
+            vf = min(max(u[0], vmin), vmax)
+            vb = min(max(u[1], vmin), vmax)
+            if vf != u[0] or vb != u[1]:
+                status |= pk.Status.V_CLIPPED
+                st.v_clipped += 1
+            status |= level & pk.Status.LEVEL_MASK
+            try:
+                sock.sendto(pk.pack_answer(seq, status, vf, vb), addr)
+            except OSError:
+                pass
+            rt_sent = rt()
+            t_sent = perf()
+            st.answered += 1
+            name = "safe" if level == pk.SAFE_LEVEL else self.chain[level].name
+            st.levels[name] += 1
+            u_prev = np.array([vf, vb])
+            lat_ns = rt_sent - k_ns if k_ns else t_sent - t_ret
+            queue_ns = rt_ret - k_ns if k_ns else 0
+            if lat_ns > LATE_NS:
+                cause = self._late_cause(lat_ns, queue_ns, s1 - s0, c1 - c0)
+                st.late += 1
+                st.late_causes[cause] += 1
+                if len(st.late_samples) < 200:
+                    st.late_samples.append([seq, round(lat_ns / 1e3, 1), cause])
+            if self.log is not None:
+                row = self.log.row()
+                row[c_t], row[c_seq], row[c_flags] = t, seq, flags
+                row[c_meas] = meas
+                if imu is not None:
+                    row[c_imu] = imu
+                row[c_ref] = r
+                row[col["Vf"]], row[col["Vb"]] = vf, vb
+                row[col["Vs"]], row[col["Vd"]] = vf + vb, vb - vf
+                row[col["Vf_ctrl"]], row[col["Vb_ctrl"]] = u[0], u[1]
+                row[col["level"]], row[col["status"]], row[col["gap"]] = level, status, gap
+                row[col["lat_us"]] = lat_ns / 1e3
+                row[col["queue_us"]] = queue_ns / 1e3
+                row[col["step_us"]] = (s1 - s0) / 1e3
+                row[col["step_cpu_us"]] = (c1 - c0) / 1e3
+                if c_hat is not None:
+                    row[c_hat:c_hat + 6] = x_hat
+                if self.log.commit():
+                    # after the answer, in the slack of the period: one write per second
+                    self.log.flush()
+                    gc.collect(0)
+            self._check_budget(t_sent, first_rx, last_rx)
+
+    @staticmethod
+    def _late_cause(lat_ns: int, queue_ns: int, step_ns: int, cpu_ns: int) -> str:
+        """Why an answer was late: the part of its latency that was largest."""
+        if queue_ns >= max(step_ns, lat_ns - queue_ns - step_ns):
+            return "queued"  # the datagram waited: the process was not running or was busy
+        if step_ns >= lat_ns - queue_ns - step_ns:
+            return "controller" if cpu_ns > step_ns / 2 else "preempted_in_step"
+        return "send"
+
+    def _check_budget(self, now: int, first_rx: int, last_rx: int) -> None:
+        cfg, st = self.cfg, self.stats
+        if cfg.max_samples is not None and st.answered >= cfg.max_samples:
+            self.request_stop("max_samples")
+        elif first_rx and cfg.duration_s is not None and now - first_rx > cfg.duration_s * 1e9:
+            self.request_stop("duration")
+        elif first_rx and cfg.idle_s is not None and now - last_rx > cfg.idle_s * 1e9:
+            self.request_stop("idle")
+
+    def _finish(self) -> None:
+        """Answer with the safe voltages (STOP), write the statistics, close."""
+        st = self.stats
+        if not st.stop_reason:
+            st.stop_reason = "error"
+        if getattr(self, "_addr", None) is not None:
+            status = pk.Status.STOP | pk.Status.SAFE | pk.SAFE_LEVEL
+            try:
+                self.sock.sendto(pk.pack_answer(self._last_seq, status, *self.cfg.safe),
+                                 self._addr)
+                st.stop_answer_sent = True
+            except OSError:
+                pass
+        self.sock.close()
+        if self.log is not None:
+            self.log.close({"link": st.summary(), "scheduler": self.sched})
