@@ -213,7 +213,8 @@ def vector_text() -> str:
             seq, status, vf, vb = unpack_answer(data)
             fields = [("seq", [seq]), ("status", [status]), ("Vf", [vf]), ("Vb", [vb])]
         for fname, vals in fields:
-            lines.append(f"field {fname} " + " ".join(repr(v) if isinstance(v, float)
-                                                      else str(int(v)) for v in vals))
+            lines.append(f"field {fname} " + " ".join(
+                str(int(v)) if fname in ("seq", "flags", "status") else repr(float(v))
+                for v in vals))
         lines.append("hex " + data.hex())
     return "\n".join(lines) + "\n"

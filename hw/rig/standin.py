@@ -117,9 +117,8 @@ class RigStats:
     answers_dropped: list = field(default_factory=list)
     applied: int = 0  # ticks with their own answer in time
     missed: int = 0  # ticks without one (held the last voltages or the safe ones)
-    late: int = 0  # answers of this tick's seq that came after the period
-    late_rtt_us: list = field(default_factory=list)
-    stale_answers: int = 0  # answers to earlier ticks
+    late: int = 0  # answers that came after their tick's period (not applied)
+    late_seqs: list = field(default_factory=list)  # the first 200 of them
     bad_answers: int = 0
     watchdog_events: int = 0
     watchdog_ticks: int = 0
@@ -306,15 +305,18 @@ def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt
             st.answers_dropped.append(seq)
             continue
         if seq != k:
-            st.stale_answers += 1
+            # the answer to an earlier tick: it came after that tick's period
+            st.late += 1
+            if len(st.late_seqs) < 200:
+                st.late_seqs.append(seq)
             continue
         arrival = k_ns or net.realtime_ns()
         rtt_ns = arrival - send_rt
         rtt[k] = rtt_ns / 1e3
         if rtt_ns > PERIOD_NS:
             st.late += 1
-            if len(st.late_rtt_us) < 200:
-                st.late_rtt_us.append([k, round(rtt_ns / 1e3, 1)])
+            if len(st.late_seqs) < 200:
+                st.late_seqs.append(seq)
             continue
         got = (vf, vb)
 

@@ -1,0 +1,95 @@
+"""The rig datagram layout: offsets, the shared test vector, and every reject path."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from hw.rig import packet as pk
+from tests.conftest import REPO
+
+VECTOR = REPO / "matlab" / "heli_packet_vector.txt"
+
+
+def _meas(**over):
+    args = dict(seq=7, flags=pk.Flag.ARMED, t=0.014, meas=[0.1, 0.2, -0.3, 0.4, 1.5, -0.6],
+                imu=[0.01, 0.02, 0.03, 0.1, 0.2, 9.81], ref=[0.2, 0.1, 0.0, -0.1])
+    args.update(over)
+    return pk.pack_measurement(args["seq"], args["flags"], args["t"], args["meas"],
+                               args["imu"], args["ref"])
+
+
+def test_sizes_and_documented_offsets():
+    assert (pk.MEAS_SIZE, pk.ANSWER_SIZE) == (152, 32)
+    data = _meas()
+    o = pk.MEAS_OFFSETS
+    assert struct.unpack_from("<I", data, o["magic"])[0] == pk.MAGIC
+    assert data[:4] == b"HELI"
+    assert struct.unpack_from("<H", data, o["version"])[0] == pk.VERSION
+    assert struct.unpack_from("<H", data, o["kind"])[0] == pk.KIND_MEAS
+    assert struct.unpack_from("<I", data, o["seq"])[0] == 7
+    assert struct.unpack_from("<I", data, o["flags"])[0] == pk.Flag.ARMED
+    assert struct.unpack_from("<d", data, o["t"])[0] == 0.014
+    assert struct.unpack_from("<6d", data, o["meas"])[4] == 1.5
+    assert struct.unpack_from("<6d", data, o["imu"])[5] == 9.81
+    assert struct.unpack_from("<4d", data, o["ref"])[3] == -0.1
+    ans = pk.pack_answer(9, 0x201, 3.5, -1.0)
+    a = pk.ANSWER_OFFSETS
+    assert struct.unpack_from("<I", ans, a["seq"])[0] == 9
+    assert struct.unpack_from("<I", ans, a["status"])[0] == 0x201
+    assert struct.unpack_from("<dd", ans, a["Vf"]) == (3.5, -1.0)
+
+
+def test_round_trip_is_exact():
+    m = pk.decode(_meas(seq=2**32 - 1, t=1234.5678))
+    assert isinstance(m, pk.Measurement)
+    assert (m.seq, m.t) == (2**32 - 1, 1234.5678)
+    np.testing.assert_array_equal(m.meas, [0.1, 0.2, -0.3, 0.4, 1.5, -0.6])  # binary64 kept
+    assert pk.unpack_answer(pk.pack_answer(5, 3, 1.25, -2.5)) == (5, 3, 1.25, -2.5)
+
+
+def test_shared_vector_file_is_what_python_packs():
+    # the MATLAB side (matlab/heli_packet_selftest.m) checks its bytes against this file
+    assert VECTOR.read_text() == pk.vector_text()
+    blocks = {}
+    for line in VECTOR.read_text().splitlines():
+        if line.startswith("name "):
+            name = line.split()[1]
+        elif line.startswith("hex "):
+            blocks[name] = bytes.fromhex(line.split()[1])
+    m = pk.decode(blocks["measurement"])
+    assert m.seq == 4000000001 and m.t == 12.346
+    assert pk.unpack_answer(blocks["answer"]) == (4000000001, 0x201, 3.75, -1.125)
+
+
+@pytest.mark.parametrize("data, why", [
+    (b"", pk.Reject.SIZE),
+    (_meas()[:-1], pk.Reject.SIZE),
+    (_meas() + b"\0", pk.Reject.SIZE),
+    (b"XELI" + _meas()[4:], pk.Reject.MAGIC),
+    (_meas()[:4] + struct.pack("<H", 2) + _meas()[6:], pk.Reject.VERSION),
+    (_meas()[:6] + struct.pack("<H", pk.KIND_ANSWER) + _meas()[8:], pk.Reject.KIND),
+    (_meas(t=math.nan), pk.Reject.NONFINITE),
+    (_meas(meas=[0, math.inf, 0, 0, 0, 0]), pk.Reject.NONFINITE),
+    (_meas(ref=[0, 0, math.nan, 0]), pk.Reject.NONFINITE),
+    (_meas(t=-1.0), pk.Reject.RANGE),
+    (_meas(meas=[1e6, 0, 0, 0, 0, 0]), pk.Reject.RANGE),
+    (_meas(meas=[0, 0, 0, 5e3, 0, 0]), pk.Reject.RANGE),
+    (_meas(imu=[0, 0, 0, 0, 0, -1e300]), pk.Reject.RANGE),
+    (_meas(ref=[0, 1e9, 0, 0]), pk.Reject.RANGE),
+])
+def test_malformed_measurements_are_rejected_with_their_cause(data, why):
+    assert pk.decode(data) == why
+    assert pk.decode_into(data, np.empty(pk.DECODED_SIZE)) == why
+
+
+def test_bad_answers_are_none():
+    good = pk.pack_answer(1, 0, 1.0, 1.0)
+    assert pk.unpack_answer(good[:-1]) is None
+    assert pk.unpack_answer(b"XELI" + good[4:]) is None
+    assert pk.unpack_answer(pk.pack_answer(1, 0, math.nan, 1.0)) is None
+    assert pk.unpack_answer(pk.pack_answer(1, 0, 1e4, 1.0)) is None
+    assert pk.unpack_answer(_meas()) is None

@@ -1,0 +1,186 @@
+"""The server loop on loopback UDP: malformed datagrams, sequence tracking, fallbacks, limits.
+
+The server runs in a thread of the test process (its timing is not under
+test here, its decisions are); the client is a plain UDP socket.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from hw import log as hlog
+from hw import model, params
+from hw.rig import packet as pk
+from hw.rig import server
+
+PLANT = params.preset("report_2019")
+MEAS = [0.0, 0.0, -0.1, 0.0, 0.0, 0.0]
+IMU = [0.0] * 6
+REF = [0.1, 0.0, 0.0, 0.0]
+
+
+class Counting:
+    """A controller stage that records what it was given."""
+
+    def __init__(self, answer=(1.0, 2.0)):
+        self.calls: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self.answer = answer
+
+    def __call__(self, t, x, r):
+        self.calls.append((t, x.copy(), r.copy()))
+        return self.answer
+
+
+def _start(chain, tmp_path=None, **cfg):
+    conf = server.ServerConfig(port=0, v_min=PLANT.v_min, v_max=PLANT.v_max,
+                               safe=(0.5, 0.5), **cfg)
+    srv = server.Server(conf, chain, server.envelope_of(PLANT),
+                        tmp_path / "s.npz" if tmp_path else None)
+    th = threading.Thread(target=srv.serve, daemon=True)
+    th.start()
+    cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cli.settimeout(2.0)
+    return srv, th, cli
+
+
+def _stop(srv, th):
+    srv.request_stop("test")
+    th.join(5.0)
+    assert not th.is_alive()
+
+
+def _send(cli, srv, seq, flags=pk.Flag.ARMED, meas=MEAS, ref=REF, t=None):
+    t = seq * 0.002 if t is None else t
+    cli.sendto(pk.pack_measurement(seq, flags, t, meas, IMU, ref), ("127.0.0.1", srv.port))
+
+
+def _answer(cli):
+    data, _ = cli.recvfrom(256)
+    return pk.unpack_answer(data)
+
+
+def test_malformed_datagrams_are_counted_dropped_and_never_acted_on(tmp_path):
+    stage = Counting()
+    srv, th, cli = _start([server.Stage("c", stage)], tmp_path)
+    good = pk.pack_measurement(0, pk.Flag.ARMED, 0.0, MEAS, IMU, REF)
+    bad = [good[:100], good + b"x",  # short, long
+           good[:4] + (2).to_bytes(2, "little") + good[6:],  # version 2
+           b"ABCD" + good[4:],  # foreign
+           pk.pack_measurement(1, pk.Flag.ARMED, math.nan, MEAS, IMU, REF),
+           pk.pack_measurement(2, pk.Flag.ARMED, 0.0, [0, 0, math.inf, 0, 0, 0], IMU, REF),
+           pk.pack_measurement(3, pk.Flag.ARMED, 0.0, [1e5, 0, 0, 0, 0, 0], IMU, REF),
+           pk.pack_measurement(4, pk.Flag.ARMED, 0.0, MEAS, IMU, [0, 1e300, 0, 0])]
+    for b in bad:
+        cli.sendto(b, ("127.0.0.1", srv.port))
+    cli.sendto(good, ("127.0.0.1", srv.port))
+    seq, status, vf, vb = _answer(cli)  # the only answer: to the good datagram
+    assert (seq, vf, vb) == (0, 1.0, 2.0)
+    cli.settimeout(0.2)
+    with pytest.raises(TimeoutError):
+        cli.recvfrom(256)
+    _stop(srv, th)
+    st = srv.stats
+    assert st.rejected == {"size": 2, "magic": 1, "version": 1, "kind": 0, "nonfinite": 2,
+                           "range": 2}
+    assert (st.received, st.answered, len(stage.calls)) == (9, 1, 1)
+    log = hlog.load(tmp_path / "s.npz")
+    assert log.n == 1 and log.meta["link"]["rejected"]["nonfinite"] == 2
+
+
+def test_gaps_reorders_and_duplicates_are_counted():
+    stage = Counting()
+    srv, th, cli = _start([server.Stage("c", stage)])
+    answered = []
+    for seq in (0, 1, 2, 5, 4, 6, 6, 9):  # 3, 4 skipped; 4 late; 6 twice; 7, 8 lost
+        _send(cli, srv, seq)
+        if seq in (0, 1, 2, 5, 6, 9) and seq not in answered:
+            answered.append(_answer(cli)[0])
+    _stop(srv, th)
+    st = srv.stats
+    assert answered == [0, 1, 2, 5, 6, 9]
+    assert (st.gaps, st.missing, st.stale, st.recovered) == (2, 4, 2, 1)
+    assert st.summary()["lost"] == 3  # 3, 7, 8 never came
+    assert [round(c[0] / 0.002) for c in stage.calls] == [0, 1, 2, 5, 6, 9]  # stale: not run
+
+
+def test_failures_fall_back_down_the_chain_with_counters():
+    def raises(t, x, r):
+        raise RuntimeError("solver crashed")
+
+    chain = [server.Stage("mpc", raises), server.Stage("none", lambda t, x, r: None),
+             server.Stage("nan", lambda t, x, r: np.array([np.nan, 1.0])),
+             server.Stage("short", lambda t, x, r: np.zeros(3))] + server.last_resort(PLANT)
+    srv, th, cli = _start(chain)
+    for seq in range(3):
+        _send(cli, srv, seq)
+        seq_, status, vf, vb = _answer(cli)
+        assert status & pk.Status.LEVEL_MASK == 4  # hover
+        np.testing.assert_allclose([vf, vb], model.hover_input(PLANT), rtol=0, atol=0)
+    _stop(srv, th)
+    st = srv.stats
+    assert st.levels["hover"] == 3 and st.levels["mpc"] == 0
+    assert st.stage_failures == {"mpc": 3, "none": 3, "nan": 3, "short": 3, "hover": 0,
+                                 "zero": 0}
+
+
+def test_voltages_and_references_are_clipped_and_flagged():
+    stage = Counting(answer=(100.0, -100.0))
+    srv, th, cli = _start([server.Stage("c", stage)])
+    env = server.envelope_of(PLANT)
+    _send(cli, srv, 0, ref=[2.0, -3.0, 100.0, 5.0])
+    _, status, vf, vb = _answer(cli)
+    _stop(srv, th)
+    assert (vf, vb) == (PLANT.v_max, PLANT.v_min)
+    assert status & pk.Status.V_CLIPPED and status & pk.Status.REF_CLIPPED
+    r = stage.calls[0][2]
+    np.testing.assert_allclose(r, [env.p_max, -env.e_dot_max, env.lambda_max, env.e_max])
+    assert srv.stats.v_clipped == 1 and srv.stats.ref_clipped == 1
+
+
+def test_envelope_follows_the_parameters():
+    env = server.envelope_of(PLANT)
+    # pitch: Vs0 / cos(p) <= 2 v_max with 20 % kept back (eq. 7a tilted)
+    assert env.p_max == pytest.approx(0.8 * math.acos(PLANT.Vs0 / (2 * PLANT.v_max)))
+    assert env.e_max - env.e_min == pytest.approx(2 * 0.8 * 1.0)
+    weak = PLANT.with_(v_max=PLANT.Vs0 / 2 * 1.01)  # barely enough to hover
+    assert server.envelope_of(weak).p_max < 0.15
+
+
+def test_not_armed_answers_safe_voltages_without_running_the_controller():
+    stage = Counting()
+    srv, th, cli = _start([server.Stage("c", stage)])
+    _send(cli, srv, 0, flags=0)
+    _, status, vf, vb = _answer(cli)
+    _stop(srv, th)
+    assert (vf, vb) == (0.5, 0.5) and status & pk.Status.SAFE
+    assert stage.calls == [] and srv.stats.not_armed == 1
+
+
+def test_stop_answers_safe_voltages_and_closes_the_log(tmp_path):
+    srv, th, cli = _start([server.Stage("c", Counting())], tmp_path)
+    _send(cli, srv, 0)
+    _answer(cli)
+    _stop(srv, th)
+    seq, status, vf, vb = _answer(cli)
+    assert status & pk.Status.STOP and (vf, vb) == (0.5, 0.5) and seq == 0
+    log = hlog.load(tmp_path / "s.npz")
+    assert log.meta["complete"] and log.meta["link"]["stop_reason"] == "test"
+
+
+def test_budgets_stop_the_loop_by_themselves():
+    srv, th, cli = _start([server.Stage("c", Counting())], max_samples=3)
+    for seq in range(3):
+        _send(cli, srv, seq)
+        _answer(cli)
+    th.join(5.0)
+    assert not th.is_alive() and srv.stats.stop_reason == "max_samples"
+    srv, th, cli = _start([server.Stage("c", Counting())], idle_s=0.2)
+    _send(cli, srv, 0)
+    th.join(5.0)
+    assert not th.is_alive() and srv.stats.stop_reason == "idle"
+    assert srv.stats.link_lost == 1  # the 50 ms watchdog saw the silence first

@@ -1,0 +1,91 @@
+"""Session logs: in blocks, a plain .npz after a clean stop, whole blocks after a crash."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hw import log as hlog
+from hw.errors import ConfigError, LogFormatError
+from hw.rig import session
+
+COLS = ["t", "p", "Vf", "seq"]
+
+
+def _write(path, n, block, close=True):
+    w = session.SessionWriter(path, COLS, meta={"controller": "test"}, block_rows=block)
+    for k in range(n):
+        row = w.row()
+        row[:] = (k * 0.002, np.sin(k / 50), 1.0 + k % 3, k)
+        if w.commit():
+            w.flush()
+    if close:
+        w.close({"link": {"late": 3}})
+    else:
+        w.abandon()
+    return w
+
+
+def test_clean_session_is_an_ordinary_npz_and_a_log(tmp_path):
+    path = tmp_path / "s.npz"
+    _write(path, 1234, 100)
+    with np.load(path) as z:  # numpy's own reader: the central directory is there
+        assert z["b000000"].shape == (100, 4)
+        assert sorted(z.files)[:2] == ["_header", "_meta"]
+    log = hlog.load(path)  # what heli-ident fit reads
+    assert log.n == 1234
+    np.testing.assert_array_equal(log["seq"], np.arange(1234))
+    np.testing.assert_allclose(log.t, np.arange(1234) * 0.002, rtol=0, atol=0)
+    assert log.meta["complete"] is True and log.meta["blocks"] == 13
+    assert log.meta["link"] == {"late": 3} and log.meta["controller"] == "test"
+    assert log.units["p"] == "rad"
+
+
+def test_crash_loses_only_the_block_being_filled(tmp_path):
+    path = tmp_path / "crash.npz"
+    _write(path, 1234, 100, close=False)  # 12 whole blocks written, 34 rows in memory
+    log = hlog.load(path)
+    assert log.n == 1200 and log.meta["complete"] is False
+    np.testing.assert_array_equal(log["seq"], np.arange(1200))
+
+
+def test_torn_block_is_dropped(tmp_path):
+    path = tmp_path / "torn.npz"
+    _write(path, 1000, 100)
+    data = path.read_bytes()
+    # cut in the middle of the 8th block (a crash during its write)
+    start = data.index(b"b000007.npy")
+    path.write_bytes(data[:start + 500])
+    log = hlog.load(path)
+    assert log.n == 700 and log.meta["complete"] is False
+
+
+def test_corrupt_block_stops_at_the_last_good_one(tmp_path):
+    path = tmp_path / "bad.npz"
+    _write(path, 500, 100)
+    data = bytearray(path.read_bytes())
+    i = data.index(b"b000003.npy") + 200
+    data[i] ^= 0xFF  # a flipped byte: the CRC-32 of that member fails
+    path.write_bytes(bytes(data))
+    assert hlog.load(path).n == 300
+
+
+def test_never_overwrites_and_checks_its_arguments(tmp_path):
+    path = tmp_path / "s.npz"
+    path.write_bytes(b"someone else's file")
+    with pytest.raises(ConfigError, match="already exists"):
+        session.SessionWriter(path, COLS)
+    assert path.read_bytes() == b"someone else's file"
+    with pytest.raises(ConfigError, match="must end in .npz"):
+        session.SessionWriter(tmp_path / "s.csv", COLS)
+    with pytest.raises(ConfigError, match="start with 't'"):
+        session.SessionWriter(tmp_path / "x.npz", ["p", "t"])
+
+
+def test_plain_npz_logs_still_load_and_foreign_files_are_named(tmp_path):
+    plain = tmp_path / "plain.npz"
+    hlog.save(hlog.Log(np.arange(3.0), {"p": np.zeros(3)}), plain)
+    assert not session.is_session(plain)
+    assert hlog.load(plain).n == 3
+    with pytest.raises(LogFormatError, match="not a helilab rig session"):
+        session.read(plain)
