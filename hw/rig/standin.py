@@ -20,6 +20,7 @@ was injected.
 
 from __future__ import annotations
 
+import gc
 import heapq
 import select
 import socket
@@ -70,6 +71,35 @@ class Impairments:
                 raise ConfigError(f"{k} must be a probability in [0, 1), got {v}")
         if self.loss + self.reorder >= 1.0:
             raise ConfigError(f"loss + reorder must be < 1, got {self.loss + self.reorder}")
+
+
+class SensorNoise:
+    """White noise on the encoder angles (sd ``angle``, rad) and filtered rates (``rate``, rad/s).
+
+    The stand-in adds it to what it sends, drawn from its own generator
+    (``seed``), so an offline :func:`hw.sim.run` with this object as its
+    estimator (``step`` returns the noisy measurement) sees the very same
+    numbers and replays a stand-in flight.
+    """
+
+    dt = PLANT_DT
+
+    def __init__(self, angle: float = 0.0, rate: float = 0.0, seed: int = 0):
+        self.sd = np.array([angle, rate] * 3)
+        self.seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng([self.seed, 1])
+
+    def apply(self, meas: np.ndarray) -> np.ndarray:
+        """meas (6,) plus this tick's noise, a new array."""
+        if not self.sd.any():
+            return np.array(meas, dtype=float)
+        return meas + self.sd * self._rng.standard_normal(6)
+
+    def step(self, t, u, meas, imu):
+        return self.apply(meas)
 
 
 @dataclass(frozen=True)
@@ -163,7 +193,7 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
     imu = Imu(plant, seed=cfg.seed) if cfg.imu else None
     if imu is not None:
         imu.reset(rng)
-    noise_sd = np.array([cfg.noise_angle, cfg.noise_rate] * 3)
+    noise = SensorNoise(cfg.noise_angle, cfg.noise_rate, cfg.seed)
     safe = np.asarray(cfg.safe, dtype=float)
     st = RigStats()
     xs = np.empty((n, stepper.nx))
@@ -187,6 +217,9 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
     stop = False
     spin = int(cfg.spin_s * 1e9)
     order = 0
+    gc.collect()
+    gc.freeze()  # a full collection of the imported heap would stall a tick for ms
+    gc.disable()
     t0 = time.perf_counter_ns() + 20 * PERIOD_NS
     for k in range(n):
         tick = t0 + k * PERIOD_NS
@@ -201,7 +234,7 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
         mx[:] = stepper.sensed()
         meas_fn.call()
         mzf[:] = mzn
-        y = mout + noise_sd * rng.standard_normal(6) if noise_sd.any() else mout.copy()
+        y = noise.apply(mout)
         sent_meas[k] = y
         flags = pk.Flag.ARMED
         y_imu = np.zeros(6)
@@ -234,7 +267,9 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
                 _send(sock, held, dest, st)  # after its successor: a reorder
                 st.reordered.append(held_seq)
                 held = None
-        deadline = tick + PERIOD_NS
+        # the answer is judged against its own send time: when the stand-in itself
+        # fell behind (preempted), that is its fault, counted in ticks_late
+        deadline = max(tick, send_ns) + PERIOD_NS
         got = None
         while True:
             now = time.perf_counter_ns()
@@ -272,6 +307,8 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
             wd_log[k] = 1.0
         us[k] = u
         stepper.step(u, np.zeros(model.ND))
+    gc.enable()
+    gc.unfreeze()
     sock.close()
     return _to_log(t_grid, xs, sent_meas, us, refs, answered, wd_log, rtt, plant, cfg, st)
 

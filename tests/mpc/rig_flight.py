@@ -1,0 +1,117 @@
+"""A serve + sim process pair on loopback for the rig-bridge tests and the benchmark."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from hw import log as hlog
+
+PY = sys.executable
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Flight:
+    session: hlog.Log | None
+    rig: hlog.Log
+    serve: dict | None
+    sim: dict
+    serve_rc: int | None
+    sim_rc: int
+
+
+def start_server(folder: Path, port: int, controller: str, *extra: str,
+                 log: bool = True) -> subprocess.Popen:
+    """``heli-rig serve`` in a child process; returns once it listens (or raises)."""
+    args = [PY, "-m", "mpc.rigcli", "serve", "--controller", controller, "--port", str(port),
+            "--json", *extra]
+    if log:
+        args += ["--log", str(folder / "session.npz")]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=folder)
+    deadline = time.monotonic() + 120  # imports and the MPC build on a loaded machine
+    line = ""
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if "serving" in line or not line:
+            break
+    if "serving" not in line:
+        proc.kill()
+        raise RuntimeError(f"heli-rig serve did not start: {line}{proc.stderr.read()}")
+    return proc
+
+
+def run_sim(folder: Path, port: int, duration: float, *extra: str) -> tuple[dict, int]:
+    out = folder / "rig.npz"
+    proc = subprocess.run([PY, "-m", "mpc.rigcli", "sim", "--port", str(port), "--duration",
+                           str(duration), "--out", str(out), "--force", "--json", *extra],
+                          capture_output=True, text=True, cwd=folder,
+                          timeout=duration + 120)
+    try:
+        stats = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        raise RuntimeError(f"heli-rig sim failed ({proc.returncode}): {proc.stderr}") from None
+    return stats, proc.returncode
+
+
+def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=(),
+        kill_after: float | None = None, kill_signal=signal.SIGKILL) -> Flight:
+    """Serve ``controller`` and fly the stand-in rig against it for ``duration`` s.
+
+    ``kill_after``: send ``kill_signal`` to the server that many seconds into
+    the flight (the stand-in keeps flying on its own).
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    srv = start_server(folder, port, controller, "--idle", "1", *serve_args)
+    try:
+        if kill_after is None:
+            sim_stats, sim_rc = run_sim(folder, port, duration, *sim_args)
+        else:
+            env = dict(os.environ)
+            sim = subprocess.Popen([PY, "-m", "mpc.rigcli", "sim", "--port", str(port),
+                                    "--duration", str(duration), "--out",
+                                    str(folder / "rig.npz"), "--force", "--json", *sim_args],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   cwd=folder, env=env)
+            rig_log = folder / "rig.npz"
+            # the stand-in starts flying ~1-10 s after launch (imports): wait for answers
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 120 and _answered(folder) < 1:
+                time.sleep(0.05)
+            time.sleep(kill_after)
+            srv.send_signal(kill_signal)
+            out, err = sim.communicate(timeout=duration + 120)
+            sim_stats, sim_rc = json.loads(out), sim.returncode
+            assert rig_log.exists(), err
+        out, err = srv.communicate(timeout=30)
+    finally:
+        if srv.poll() is None:
+            srv.kill()
+            srv.wait()
+    serve_stats = json.loads(out) if out.strip() else None
+    path = folder / "session.npz"
+    session = hlog.load(path) if path.exists() else None
+    return Flight(session, hlog.load(folder / "rig.npz"), serve_stats, sim_stats,
+                  srv.returncode, sim_rc)
+
+
+def _answered(folder: Path) -> int:
+    """Whole blocks in the session log so far (it grows once per 500 samples)."""
+    p = folder / "session.npz"
+    if not p.exists():
+        return 0
+    return hlog.load(p).n

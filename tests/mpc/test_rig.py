@@ -1,0 +1,205 @@
+"""The rig bridge end to end on loopback: ``heli-rig serve`` + ``heli-rig sim`` in real time.
+
+Each flight is one serve process and one stand-in process, bounded in time
+(``HELILAB_RIG_SECONDS``, default 60 s, for the two long flights) and
+stopping by themselves (the server on 1 s of silence). The stand-in's
+plant is the report's rig with the arm's centrifugal terms (k_cf = 1, the
+physics the identification fits), the controllers are designed on it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from hw import params, sim
+from hw.rig import packet as pk
+from hw.rig.standin import SensorNoise
+from ident import cli as ident_cli
+from mpc import baseline, rigcli
+from mpc.controller import MpcController
+from mpc.design import MpcConfig
+from mpc.simcli import SCENARIOS
+from tests.mpc.rig_flight import fly
+
+pytestmark = pytest.mark.slow
+
+SECONDS = float(os.environ.get("HELILAB_RIG_SECONDS", "60"))
+PLANT = params.preset("report_2019").with_(k_cf=1.0, name="stand-in")
+NOISE = (2e-4, 2e-3)  # rad, rad/s: about an encoder count of a 4096-line encoder
+SEED = 3
+LATE_SHARE = 0.001  # the issue's bar: at most 0.1 % of the answers later than 2 ms
+
+
+@pytest.fixture(scope="module")
+def plant_toml(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rig") / "standin.toml"
+    params.save(PLANT, path)
+    return str(path)
+
+
+def _flight(tmp_path_factory, plant_toml, controller, seconds, extra=(), **kw):
+    folder = tmp_path_factory.mktemp(controller)
+    sim_args = ["--params", plant_toml, "--rt", "--scenario", "joystick", "--seed", str(SEED),
+                "--noise-angle", str(NOISE[0]), "--noise-rate", str(NOISE[1]), *extra]
+    return fly(folder, controller, seconds, sim_args=sim_args,
+               serve_args=["--params", plant_toml, "--rt"], **kw)
+
+
+@pytest.fixture(scope="module")
+def lqri_flight(tmp_path_factory, plant_toml):
+    return _flight(tmp_path_factory, plant_toml, "lqri", SECONDS)
+
+
+@pytest.fixture(scope="module")
+def mpc_flight(tmp_path_factory, plant_toml):
+    return _flight(tmp_path_factory, plant_toml, "mpc", SECONDS)
+
+
+def _offline(ctrl, seconds):
+    """The same flight offline: hw.sim's Python loop, the stand-in's noise replayed."""
+    cfg = sim.RunConfig(duration=seconds, references=SCENARIOS["joystick"](),
+                        e0=-PLANT.e_offset)
+    return sim.run(PLANT, ctrl, cfg, estimator=SensorNoise(*NOISE, seed=SEED))
+
+
+def _report(name, f):
+    s, r = f.serve, f.sim
+    print(f"\n{name}: {s['answered']} answers, server late {s['late']} "
+          f"({100 * s['late'] / s['answered']:.3f} %) causes {s['late_causes']}; rig late "
+          f"{r['late']}, missed {r['missed']}, stand-in ticks late {r['ticks_late']} "
+          f"(max {r['max_tick_late_us']:.0f} us); schedulers {s['scheduler']} / "
+          f"{r['scheduler']}; latency median "
+          f"{np.median(f.session['lat_us']):.0f} us, p99 "
+          f"{np.percentile(f.session['lat_us'], 99):.0f} us")
+    if s["late_samples"]:
+        print(f"  late answers [seq, us, cause]: {s['late_samples'][:20]}")
+
+
+def _check_equal_to_offline(f, off, name):
+    rig, ses = f.rig, f.session
+    n = rig.n
+    assert ses.n == n == off.n
+    np.testing.assert_array_equal(ses["seq"], np.arange(n))  # every sample, in order
+    missed = np.flatnonzero(rig["answered"] == 0)
+    k = int(missed[0]) if missed.size else n
+    # up to the first missed answer the flights are one computation: the same
+    # plant, noise, controller arithmetic (float64 on the wire)
+    for sig in ("x_p", "x_e", "x_lambda"):
+        np.testing.assert_allclose(rig[sig][:k], off[sig][:k], rtol=0, atol=1e-9,
+                                   err_msg=f"{name} {sig} before the first missed answer")
+    np.testing.assert_allclose(ses["Vf"][:k], off["Vf"][:k], rtol=0, atol=1e-9)
+    # then each missed answer holds the previous voltages for 2 ms: a kick far below
+    # the sensor noise's own effect (deviation vs the noise-free offline run, printed)
+    dev = {s: float(np.max(np.abs(rig[s] - off[s]))) for s in ("x_p", "x_e", "x_e_dot")}
+    print(f"  {name}: first missed answer at sample {k} of {n}; max deviation from the "
+          f"offline run {dev}")
+    assert dev["x_p"] < 2e-3 and dev["x_e"] < 2e-3, dev  # rad: 10 x the angle noise
+
+
+def test_lqri_flight_equals_offline_and_answers_on_time(lqri_flight):
+    f = lqri_flight
+    _report("lqri", f)
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    assert f.serve["levels"]["lqri"] == f.serve["answered"]  # no fallback needed
+    assert f.serve["answered"] == f.sim["ticks"] == int(round(SECONDS / 0.002))
+    _check_equal_to_offline(f, _offline(baseline.LQRI(PLANT), SECONDS), "lqri")
+    assert f.serve["late"] <= LATE_SHARE * f.serve["answered"]
+    assert f.sim["late"] <= LATE_SHARE * f.sim["ticks"]
+
+
+def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
+    f = mpc_flight
+    _report("mpc", f)
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    assert f.serve["answered"] == f.sim["ticks"]
+    fallbacks = f.serve["answered"] - f.serve["levels"]["mpc"]
+    assert fallbacks == 0, f.serve["levels"]
+    _check_equal_to_offline(f, _offline(MpcController(PLANT, MpcConfig()), SECONDS), "mpc")
+    assert f.serve["late"] <= LATE_SHARE * f.serve["answered"]
+    assert f.sim["late"] <= LATE_SHARE * f.sim["ticks"]
+
+
+def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
+    out = tmp_path / "fit.toml"
+    # a small fit: the three parameters this flight excites best, geometry anchored
+    rc = ident_cli.main(["fit", lqri_flight.session.meta["source"], "--rig", "report_2019",
+                         "--free", "Kf,J_p,J_e", "--out", str(out), "--json"])
+    assert rc == 0
+    est = json.loads(capsys.readouterr().out)["estimates"]
+    for name, e in est.items():
+        truth = getattr(PLANT, name)
+        print(f"  {name}: fit {e['value']:.5g}, 95 % CI [{e['ci95'][0]:.5g}, "
+              f"{e['ci95'][1]:.5g}], stand-in {truth:.5g}")
+        assert e["ci95"][0] <= truth <= e["ci95"][1], (name, e, truth)
+
+
+def test_stats_command_reads_the_session(lqri_flight, capsys):
+    rc = rigcli.main(["stats", lqri_flight.session.meta["source"], "--json"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["samples"] == lqri_flight.serve["answered"] and s["complete"]
+    assert s["link"]["late"] == lqri_flight.serve["late"]
+
+
+def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, plant_toml):
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 20.0,
+                extra=["--loss", "0.05", "--jitter-ms", "1", "--reorder", "0.01",
+                       "--answer-loss", "0.01"])
+    s, r = f.serve, f.sim
+    _report("lqri, 5 % loss, 1 ms jitter", f)
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    # what the stand-in injected is what the server counted
+    assert s["lost"] == r["n_dropped"] > 0.03 * r["ticks"]
+    assert s["recovered"] == s["stale"] == r["n_reordered"] > 0
+    assert s["answered"] == r["ticks"] - r["n_dropped"] - r["n_reordered"]
+    # the rig's MISSED flags reach the server one sample late (the last one never)
+    expected_missed = r["missed"]
+    assert abs(s["rig_missed"] - expected_missed) <= 1 + r["n_dropped"], (s, r)
+    assert r["missed"] >= r["n_dropped"] + r["n_reordered"] + r["n_answers_dropped"]
+    assert r["watchdog_events"] == 0  # a single lost sample is held, not a link loss
+    # stable: the pitch follows its reference as well as in the clean flight's terms
+    rig = f.rig
+    assert np.all(np.isfinite(rig["x_p"]))
+    err = rig["x_p"] - rig["p_ref"]
+    assert np.sqrt(np.mean(err[rig.t > 2] ** 2)) < 0.1, "pitch tracking lost"  # rad
+    assert np.max(np.abs(rig["x_e"])) < 0.8  # rad: far from the stops at +-1 rad
+
+
+def test_killed_server_makes_the_rig_hold_safe_voltages(tmp_path_factory, plant_toml):
+    watchdog = 0.05
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 6.0,
+                extra=["--safe-voltage", "0.5", "--watchdog-ms", str(watchdog * 1e3)],
+                kill_after=1.0, kill_signal=signal.SIGKILL)
+    rig = f.rig
+    assert f.serve_rc == -signal.SIGKILL
+    last = int(np.flatnonzero(rig["answered"])[-1])
+    assert last < rig.n - 100  # the server died mid-flight
+    limit = last + int(round(watchdog / 0.002)) + 1  # within the watchdog time of the rig
+    np.testing.assert_array_equal(rig["Vf"][limit:], 0.5)
+    np.testing.assert_array_equal(rig["Vb"][limit:], 0.5)
+    assert rig["watchdog"][limit:].all() and f.sim["watchdog_events"] == 1
+    # the session log of the killed server reads up to its last whole block
+    ses = f.session
+    assert ses.meta["complete"] is False
+    assert 500 <= ses.n <= last + 1 and ses.n % 500 == 0
+    print(f"\nkilled server: last answer at sample {last}, safe voltages from sample "
+          f"{int(np.flatnonzero(rig['watchdog'])[0])}; session kept {ses.n} samples")
+
+
+def test_sigterm_stops_cleanly_with_safe_voltages(tmp_path_factory, plant_toml):
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 4.0, extra=["--safe-voltage", "0.5"],
+                kill_after=1.0, kill_signal=signal.SIGTERM)
+    assert f.serve_rc == 0 and f.serve["stop_reason"] == "SIGTERM"
+    assert f.serve["stop_answer_sent"] and f.sim["stop_seen"]
+    rig = f.rig
+    last = int(np.flatnonzero(rig["answered"])[-1])
+    np.testing.assert_array_equal(rig["Vf"][last + 2:], 0.5)  # STOP: safe at once
+    ses = f.session
+    assert ses.meta["complete"] and ses.n == f.serve["answered"]
+    assert ses.meta["link"]["stop_reason"] == "SIGTERM"
+    assert int(ses["status"][-1]) & pk.Status.LEVEL_MASK == 0
