@@ -48,6 +48,7 @@ from hw.sim import (
 from hw.sim import _native_meas as native_meas  # the runner's sensor model, the same code
 
 PERIOD_NS = int(round(PLANT_DT * 1e9))
+REORDER_GAP_NS = 50_000  # a reordered datagram follows its successor by 50 us
 
 
 @dataclass(frozen=True)
@@ -258,13 +259,16 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
             held, held_seq = data, k
         else:
             delay = imp.latency_s + (link_rng.random() * imp.jitter_s if imp.jitter_s else 0.0)
+            due = send_ns + int(delay * 1e9)
             if delay > 0:
-                heapq.heappush(pending, (send_ns + int(delay * 1e9), order, data))
+                heapq.heappush(pending, (due, order, data))
                 order += 1
             else:
                 _send(sock, data, dest, st)
             if held is not None and held_seq < k:
-                _send(sock, held, dest, st)  # after its successor: a reorder
+                # the held datagram goes out just after its successor: a reorder
+                heapq.heappush(pending, (due + REORDER_GAP_NS, order, held))
+                order += 1
                 st.reordered.append(held_seq)
                 held = None
         # the answer is judged against its own send time: when the stand-in itself

@@ -157,16 +157,23 @@ def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, 
     assert s["lost"] == r["n_dropped"] > 0.03 * r["ticks"]
     assert s["recovered"] == s["stale"] == r["n_reordered"] > 0
     assert s["answered"] == r["ticks"] - r["n_dropped"] - r["n_reordered"]
-    # the rig's MISSED flags reach the server one sample late (the last one never)
-    expected_missed = r["missed"]
-    assert abs(s["rig_missed"] - expected_missed) <= 1 + r["n_dropped"], (s, r)
+    # the rig's MISSED flag rides on the next datagram: the server sees it when that
+    # one arrives in order
+    rig = f.rig
+    gone = set(r["dropped"]) | set(r["reordered"])
+    missed = np.flatnonzero(rig["answered"] == 0)
+    expected = sum(1 for k in missed if k + 1 < rig.n and k + 1 not in gone)
+    assert s["rig_missed"] == expected
     assert r["missed"] >= r["n_dropped"] + r["n_reordered"] + r["n_answers_dropped"]
     assert r["watchdog_events"] == 0  # a single lost sample is held, not a link loss
-    # stable: the pitch follows its reference as well as in the clean flight's terms
-    rig = f.rig
-    assert np.all(np.isfinite(rig["x_p"]))
-    err = rig["x_p"] - rig["p_ref"]
-    assert np.sqrt(np.mean(err[rig.t > 2] ** 2)) < 0.1, "pitch tracking lost"  # rad
+    # stable: it tracks as the clean offline flight does
+    off = sim.run(PLANT, baseline.LQRI(PLANT), sim.RunConfig(
+        duration=20.0, references=SCENARIOS["joystick"](), e0=-PLANT.e_offset))
+    for x, ref in (("x_p", "p_ref"), ("x_e_dot", "e_dot_ref")):
+        rms = [float(np.sqrt(np.mean((lg[x] - lg[ref]) ** 2))) for lg in (rig, off)]
+        print(f"  RMS {ref} tracking error: impaired {rms[0]:.4f}, clean offline {rms[1]:.4f}")
+        # 10 % of the missed samples' effect allowed; a destabilized loop is far beyond
+        assert rms[0] < 1.1 * rms[1], (x, rms)
     assert np.max(np.abs(rig["x_e"])) < 0.8  # rad: far from the stops at +-1 rad
 
 
