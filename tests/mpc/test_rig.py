@@ -23,8 +23,8 @@ from ident import cli as ident_cli
 from mpc import baseline, rigcli
 from mpc.controller import MpcController
 from mpc.design import MpcConfig
+from mpc.rigflight import fly
 from mpc.simcli import SCENARIOS
-from tests.mpc.rig_flight import fly
 
 pytestmark = pytest.mark.slow
 

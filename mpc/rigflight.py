@@ -1,4 +1,9 @@
-"""A serve + sim process pair on loopback for the rig-bridge tests and the benchmark."""
+"""A ``heli-rig serve`` + ``heli-rig sim`` process pair on loopback, flown to the end.
+
+What the rig-bridge tests and ``benchmarks/bench_rig.py`` run: two real
+processes talking UDP on 127.0.0.1, each bounded in time (the server stops
+on 1 s of silence after the stand-in finishes).
+"""
 
 from __future__ import annotations
 
@@ -55,6 +60,7 @@ def start_server(folder: Path, port: int, controller: str, *extra: str,
 
 
 def run_sim(folder: Path, port: int, duration: float, *extra: str) -> tuple[dict, int]:
+    folder.mkdir(parents=True, exist_ok=True)
     out = folder / "rig.npz"
     proc = subprocess.run([PY, "-m", "mpc.rigcli", "sim", "--port", str(port), "--duration",
                            str(duration), "--out", str(out), "--force", "--json", *extra],

@@ -1,0 +1,94 @@
+"""The rig bridge's receive-to-send latency: LQR+I and MPC servers beside a plain echo loop.
+
+Targets (issue 10): with the LQR+I the server's latency (the kernel's arrival
+stamp of the measurement datagram to the answer sent) has median <= 200 us
+and p99 <= 1 ms; with the Python MPC median <= 400 us. The peer, in the same
+run: a plain receive-and-echo loop on the same kind of socket (hw.rig.net),
+fed by the same stand-in rig at 500 Hz, timed the same way. Each phase is a
+real ``heli-rig`` process pair on loopback; all ask for SCHED_FIFO (``--rt``).
+Prints each figure, the echo's and their ratio; exit 1 when a target is missed.
+
+    .venv/bin/python benchmarks/bench_rig.py [SECONDS]
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hw.rig import net
+from mpc.rigflight import fly, free_port, run_sim
+
+SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1] != "--echo" else 10.0
+TARGETS = {"lqri": (200.0, 1000.0), "mpc": (400.0, None)}  # us: median, p99
+
+
+def echo_loop(port: int, idle_s: float = 1.0) -> None:
+    """Receive and send each datagram back; print the latencies (us) as JSON at the end."""
+    print(net.try_realtime(), file=sys.stderr, flush=True)
+    sock = net.open_udp("127.0.0.1", port, timeout=0.05)
+    print("serving echo", file=sys.stderr, flush=True)
+    lat = []
+    last = None
+    while True:
+        try:
+            data, addr, k_ns = net.recv_stamped(sock)
+        except TimeoutError:
+            if last is not None and time.monotonic() - last > idle_s:
+                break
+            continue
+        sock.sendto(data, addr)
+        lat.append((net.realtime_ns() - k_ns) / 1e3)
+        last = time.monotonic()
+    print(json.dumps(lat))
+
+
+def echo_phase(folder: Path) -> np.ndarray:
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, __file__, "--echo", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    while "serving" not in (line := proc.stderr.readline()):
+        if not line:
+            raise RuntimeError("the echo loop did not start")
+    run_sim(folder, port, SECONDS, "--rt")  # the echo is no answer: the rig holds safe
+    out, _ = proc.communicate(timeout=60)
+    return np.array(json.loads(out))
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        echo = echo_phase(tmp / "echo")
+        runs = {}
+        for ctrl in TARGETS:
+            f = fly(tmp / ctrl, ctrl, SECONDS, sim_args=["--rt"], serve_args=["--rt"])
+            runs[ctrl] = (f.session["lat_us"], f.serve)
+    e_med, e_p99 = np.median(echo), np.percentile(echo, 99)
+    print(f"bench_rig: {SECONDS:.0f} s at 500 Hz per phase, loopback, stand-in rig as client")
+    print(f"  echo loop      : {echo.size} datagrams, median {e_med:6.0f} us, "
+          f"p99 {e_p99:6.0f} us, max {echo.max():7.0f} us")
+    ok = True
+    for ctrl, (lat, st) in runs.items():
+        med, p99 = np.median(lat), np.percentile(lat, 99)
+        t_med, t_p99 = TARGETS[ctrl]
+        hit = med <= t_med and (t_p99 is None or p99 <= t_p99)
+        ok &= bool(hit)
+        goal = f"median <= {t_med:.0f}" + (f", p99 <= {t_p99:.0f}" if t_p99 else "")
+        print(f"  server {ctrl:7s}: {lat.size} answers,   median {med:6.0f} us, p99 {p99:6.0f} "
+              f"us, max {lat.max():7.0f} us; {med / e_med:4.1f}x / {p99 / e_p99:4.1f}x the "
+              f"echo; late {st['late']} {st['late_causes']}; target {goal} us: "
+              f"{'met' if hit else 'MISSED'} ({st['scheduler']})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[1] == "--echo":
+        echo_loop(int(sys.argv[2]))
+        sys.exit(0)
+    sys.exit(main())
