@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import shutil
 import struct
+import subprocess
 
 import numpy as np
 import pytest
@@ -93,3 +95,13 @@ def test_bad_answers_are_none():
     assert pk.unpack_answer(pk.pack_answer(1, 0, math.nan, 1.0)) is None
     assert pk.unpack_answer(pk.pack_answer(1, 0, 1e4, 1.0)) is None
     assert pk.unpack_answer(_meas()) is None
+
+
+@pytest.mark.skipif(shutil.which("octave") is None, reason="GNU Octave not installed")
+def test_matlab_functions_pack_the_same_bytes():
+    """matlab/heli_pack.m and heli_unpack.m against the shared vector, in GNU Octave."""
+    proc = subprocess.run(["octave", "--no-gui", "--quiet", "--no-window-system", "--eval",
+                           f"heli_packet_selftest('{VECTOR}')"], cwd=VECTOR.parent,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "heli_packet_selftest: ok" in proc.stdout
