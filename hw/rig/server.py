@@ -234,8 +234,12 @@ class Server:
         self.meta = dict(meta or {}) | {"server": {"host": config.host, "port": self.port},
                                         "chain": [s.name for s in self.chain],
                                         "envelope": asdict(envelope), "config": asdict(config)}
-        self.log = (SessionWriter(log_path, self.columns, units=UNITS, meta=self.meta,
-                                  block_rows=config.block_rows) if log_path else None)
+        try:
+            self.log = (SessionWriter(log_path, self.columns, units=UNITS, meta=self.meta,
+                                      block_rows=config.block_rows) if log_path else None)
+        except BaseException:
+            self.sock.close()
+            raise
         self._stop = threading.Event()
         self.sched = "SCHED_OTHER"
 
