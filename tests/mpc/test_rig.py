@@ -42,12 +42,13 @@ def plant_toml(tmp_path_factory):
     return str(path)
 
 
-def _flight(tmp_path_factory, plant_toml, controller, seconds, extra=(), **kw):
+def _flight(tmp_path_factory, plant_toml, controller, seconds, extra=(),
+            serve_args_extra=(), **kw):
     folder = tmp_path_factory.mktemp(controller)
     sim_args = ["--params", plant_toml, "--rt", "--scenario", "joystick", "--seed", str(SEED),
                 "--noise-angle", str(NOISE[0]), "--noise-rate", str(NOISE[1]), *extra]
     return fly(folder, controller, seconds, sim_args=sim_args,
-               serve_args=["--params", plant_toml, "--rt"], **kw)
+               serve_args=["--params", plant_toml, "--rt", *serve_args_extra], **kw)
 
 
 @pytest.fixture(scope="module")
@@ -210,3 +211,29 @@ def test_sigterm_stops_cleanly_with_safe_voltages(tmp_path_factory, plant_toml):
     assert ses.meta["complete"] and ses.n == f.serve["answered"]
     assert ses.meta["link"]["stop_reason"] == "SIGTERM"
     assert int(ses["status"][-1]) & pk.Status.LEVEL_MASK == 0
+
+
+def test_kalman_filter_in_the_loop_on_the_rig_imu(tmp_path_factory, plant_toml):
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 8.0,
+                extra=["--imu"],
+                serve_args_extra=["--estimator", "kalman", "--imu-seed", str(SEED)])
+    s, ses, rig = f.serve, f.session, f.rig
+    assert f.serve_rc == 0 and s["estimator_failures"] == 0
+    imu_rows = np.isfinite(ses["imu_gx"]).mean()
+    assert 0.6 < imu_rows < 0.95  # the simulated IMU's own ~390 Hz clock against 500 Hz
+    err = ses["p_hat"] - rig["x_p"][:ses.n]
+    rms = float(np.sqrt(np.mean(err[ses.t > 1.0] ** 2)))
+    # the same filter offline (hw.sim with the simulated IMU, no link, no noise)
+    from estimation.factory import make_estimator
+
+    est, imu = make_estimator("kalman", PLANT, seed=SEED)
+    off = sim.run(PLANT, baseline.LQRI(PLANT), sim.RunConfig(
+        duration=8.0, references=SCENARIOS["joystick"](), e0=-PLANT.e_offset, seed=SEED),
+        estimator=est, imu=imu)
+    off_err = off["p_hat"] - off["x_p"]
+    off_rms = float(np.sqrt(np.mean(off_err[off.t > 1.0] ** 2)))
+    print(f"\nkalman in the loop: IMU in {100 * imu_rows:.0f} % of the samples, pitch "
+          f"estimate RMS error {rms:.2e} rad (offline {off_rms:.2e} rad)")
+    # on the bridge the filter estimates as well as offline: the encoder noise the
+    # stand-in adds (2e-4 rad) may add to its error, a broken IMU path would not be close
+    assert rms < 1.5 * off_rms + NOISE[0], (rms, off_rms)
