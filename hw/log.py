@@ -160,7 +160,8 @@ def save(log: Log, path: str | os.PathLike) -> None:
 
 
 def load(path: str | os.PathLike, *, check: bool = True, allow_glitches: bool = False) -> Log:
-    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row).
+    """Read a log written by :func:`save` (``.npz`` or ``.csv`` with a units row),
+    or a rig session log (:mod:`hw.rig.session`).
 
     With ``check`` (default) the log passes the same validation as a rig log
     (:func:`hw.logio.check_log`: non-finite samples, time, degrees, glitches).
@@ -172,7 +173,10 @@ def load(path: str | os.PathLike, *, check: bool = True, allow_glitches: bool = 
     if path.is_dir():
         raise LogFormatError(f"{path}: is a folder, expected a log file")
     if path.suffix == ".npz":
-        log = _load_npz(path)
+        from hw.rig import session  # lazy: hw.rig imports this module
+
+        # a rig session is written in blocks (a crash loses at most the last one)
+        log = session.read(path) if session.is_session(path) else _load_npz(path)
     elif path.suffix == ".csv":
         log = _load_csv(path)
     else:
