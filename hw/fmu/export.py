@@ -255,6 +255,7 @@ def model_description_fmi2(params: RigParams, guid: str) -> str:
            "<fmiModelDescription " + _attrs(
                fmiVersion="2.0", modelName="heli", guid=guid, description=desc,
                generationTool="helilab hw.fmu", generationDateAndTime=now,
+               **about(),
                variableNamingConvention="structured", numberOfEventIndicators="0") + ">",
            f"  <ModelExchange {_attrs(**caps, completedIntegratorStepNotNeeded='true')}>"
            f"<SourceFiles>{files}</SourceFiles></ModelExchange>",
@@ -275,7 +276,9 @@ def model_description_fmi2(params: RigParams, guid: str) -> str:
             name=v.name, valueReference=v.vr, description=v.description,
             causality=v.causality, variability=v.variability, initial=v.initial) + ">")
         real = _attrs(unit=v.unit, start=None if v.start is None else repr(v.start),
-                      derivative=v.derivative_of)
+                      derivative=v.derivative_of,
+                      min=None if v.min is None else repr(v.min),
+                      max=None if v.max is None else repr(v.max))
         out.append(f"      <Real {real}/>")
         out.append("    </ScalarVariable>")
     out.append("  </ModelVariables>")
@@ -295,6 +298,59 @@ def model_description_fmi2(params: RigParams, guid: str) -> str:
     out.append("  </ModelStructure>")
     out.append("</fmiModelDescription>")
     return "\n".join(out) + "\n"
+
+
+def about() -> dict[str, str]:
+    """The FMU's ``author``, ``version``, ``copyright`` and ``license`` (helilab's own)."""
+    from importlib import metadata
+
+    try:
+        md = metadata.metadata("helilab")
+        version, author = md["Version"], md.get("Author") or md.get("Author-email") or ""
+        lic = md.get("License") or md.get("License-Expression") or ""
+    except metadata.PackageNotFoundError:  # a source tree without the install
+        version, author, lic = "unknown", "", ""
+    author = author or "The helilab authors"
+    return {"author": author, "version": version,
+            "copyright": f"Copyright (c) 2026 {author}",
+            "license": f"{lic or 'MIT'} (the LICENSE file of helilab)"}
+
+
+def documentation_html(params: RigParams, variables: list[layout.Variable]) -> str:
+    """``documentation/index.html`` of the FMU: what it is, its variables, its license."""
+    from html import escape
+
+    info = about()
+    rows = "\n".join(
+        f"<tr><td>{escape(v.name)}</td><td>{v.vr}</td><td>{v.causality}</td>"
+        f"<td>{escape(v.unit)}</td><td>{'' if v.start is None else f'{v.start:.6g}'}</td>"
+        f"<td>{'' if v.min is None else f'{v.min:.6g}'}</td>"
+        f"<td>{'' if v.max is None else f'{v.max:.6g}'}</td>"
+        f"<td>{escape(v.description)}</td></tr>"
+        for v in variables if v.causality != "local")
+    lag = "with" if model.has_lag(params) else "without"
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>heli: 3-DOF lab helicopter</title></head>
+<body>
+<h1>heli: the 3-DOF laboratory helicopter</h1>
+<p>The nonlinear plant of helilab's <code>hw.model</code> (the 2019 TTK4115 lab report's
+eq. 2 with the extended terms), exported for rig <code>{escape(params.name)}</code>,
+{lag} motor lag. Inputs: the commanded motor voltages <code>Vf</code>, <code>Vb</code>
+(clamped to [v_min, v_max] as on the rig) and three disturbance torques. Outputs: the
+encoder angles (<code>e</code> is the true elevation minus <code>e_offset</code>), the
+true rates and the noise-free IMU signals. Co-simulation integrates with RK4 sub-steps
+of at most <code>h_max</code>; every rig parameter is tunable. The C sources are in
+<code>sources/</code>.</p>
+<h2>Variables</h2>
+<table border="1">
+<tr><th>name</th><th>value reference</th><th>causality</th><th>unit</th><th>start</th>
+<th>min</th><th>max</th><th>description</th></tr>
+{rows}
+</table>
+<p>Version {escape(info["version"])}. {escape(info["copyright"])}.
+License: {escape(info["license"])}.</p>
+</body></html>
+"""
 
 
 # --- build -----------------------------------------------------------------------------
@@ -367,6 +423,9 @@ def build_tree(params: RigParams, root: Path, fmi: int = 2) -> str:
         (src / "buildDescription.xml").write_text(build_description_fmi3())
         bin_dir = root / "binaries" / "x86_64-linux"
     (root / "modelDescription.xml").write_text(md)
+    (root / "documentation").mkdir()
+    (root / "documentation" / "index.html").write_text(documentation_html(
+        params, layout.variables(model.theta_of(params), model.rest_state(params))))
     bin_dir.mkdir(parents=True)
     with tempfile.TemporaryDirectory() as work:
         build_src = Path(work, "src")

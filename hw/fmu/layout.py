@@ -105,6 +105,14 @@ class Variable:
     start: float | None = None
     initial: str | None = None  # exact | calculated | None (default)
     derivative_of: int | None = None  # 1-based index of the state
+    min: float | None = None  # the range a parameter may be set within (FMI min/max)
+    max: float | None = None
+
+
+#: FMI min/max of each constraint rule of :data:`hw.params.FIELD_INFO`. FMI's bounds are
+#: inclusive, so "> 0" gets the smallest positive normal double.
+RULE_RANGE = {"pos": (2.2250738585072014e-308, None), "nonneg": (0.0, None),
+              "angle": (-1.5707963267948966, 1.5707963267948966), "any": (None, None)}
 
 
 def state_names(nx: int) -> list[str]:
@@ -130,11 +138,12 @@ def variables(theta_start, x_start, h_max: float = H_MAX_DEFAULT) -> list[Variab
         note = {"pos": " (> 0)", "nonneg": " (>= 0)", "angle": " (|x| < pi/2)"}.get(rule, "")
         if key == "tau_m":
             note += "; the lag structure is fixed at export"
+        lo, hi = RULE_RANGE[rule]
         out.append(Variable(key, VR_THETA + i, "parameter", "tunable", unit, meaning + note,
-                            start=float(theta_start[i]), initial="exact"))
+                            start=float(theta_start[i]), initial="exact", min=lo, max=hi))
     out.append(Variable("h_max", VR_HMAX, "parameter", "fixed", "s",
                         "largest RK4 sub-step inside doStep (> 0)", start=float(h_max),
-                        initial="exact"))
+                        initial="exact", min=RULE_RANGE["pos"][0]))
     first_state = len(out) + 1
     for i, nm in enumerate(state_names(nx)):
         out.append(Variable(nm, VR_X + i, "local", "continuous", model.STATE_UNITS[i],
