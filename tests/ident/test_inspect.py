@@ -165,3 +165,18 @@ def test_real_swapped_rows_get_advice(real_data, tmp_path):
     text = "\n".join(ins.advice)
     assert "row 8 mapped as 'p' does not look like pitch" in text and "set p = 6" in text
     assert "set Vd = 2, Vs = 3" in text
+
+
+def test_a_glitch_is_found_and_named(log_file, tmp_path, capsys):
+    raw = scipy.io.loadmat(log_file)["data"]
+    raw[3, 5000] = 1e4  # one Vs sample far outside any physical range, at t = 10 s
+    scipy.io.savemat(tmp_path / "glitch.mat", {"data": raw})
+    ins = I.inspect(tmp_path / "glitch.mat", _layout(tmp_path / "g.toml"))
+    assert ins.glitch_times == (10.0,)
+    assert any("voltage glitch" in p and "sample 5000" in p for p in ins.problems)
+    # the fitted stretches leave the glitch out, with its guard either side
+    assert all(not (a <= 10.0 <= b) for a, b in ins.segments) and len(ins.segments) == 2
+    assert not ins.advice  # the row map itself is right
+    rc = cli.main(["inspect", str(tmp_path / "glitch.mat"), "--layout",
+                   str(tmp_path / "g.toml")])
+    assert rc == 1 and "glitches: 1 sample(s), first at 10.000 s" in capsys.readouterr().out
