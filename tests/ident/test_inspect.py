@@ -180,3 +180,20 @@ def test_a_glitch_is_found_and_named(log_file, tmp_path, capsys):
     rc = cli.main(["inspect", str(tmp_path / "glitch.mat"), "--layout",
                    str(tmp_path / "g.toml")])
     assert rc == 1 and "glitches: 1 sample(s), first at 10.000 s" in capsys.readouterr().out
+
+
+def test_a_run_split_over_two_files(log_file, tmp_path, capsys):
+    raw = scipy.io.loadmat(log_file)["data"]
+    scipy.io.savemat(tmp_path / "enc.mat", {"enc": raw[[0, 4, 5, 6, 7, 8, 9]]})
+    scipy.io.savemat(tmp_path / "cmd.mat", {"cmd": raw[[0, 2, 3]]})
+    lay = tmp_path / "pair.toml"
+    lay.write_text('name = "pair"\n'
+                   '[[part]]\nvariable = "enc"\n[part.signals]\n'
+                   't = 0\nlambda = 1\nlambda_dot = 2\np = 3\np_dot = 4\ne = 5\ne_dot = 6\n'
+                   '[[part]]\nvariable = "cmd"\n[part.signals]\nt = 0\nVd = 1\nVs = 2\n')
+    rc = cli.main(["inspect", f"{tmp_path / 'enc.mat'}+{tmp_path / 'cmd.mat'}", "--layout",
+                   str(lay), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["n"] == 10_000
+    assert {"p", "e", "lambda", "Vs", "Vd", "Vf", "Vb"} <= {s["name"] for s in out["signals"]}
+    assert len(out["segments_s"]) == 1
