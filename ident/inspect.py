@@ -176,30 +176,40 @@ def row_stats(raw: dict[int | str, np.ndarray], lay: logio.Layout) -> tuple[Row,
     return tuple(out)
 
 
+def _time_step(raw: dict, lay: logio.Layout) -> float | None:
+    """The median sample time of the mapped time row, s (None when too short or broken)."""
+    t = raw.get(lay.signals.get("t", 0))
+    if t is None or t.size < 50:
+        return None
+    dt = float(np.median(np.diff(t)))
+    return dt if math.isfinite(dt) and dt > 0 else None
+
+
+def _smooth(v: np.ndarray, k: int) -> np.ndarray:
+    """Moving average over k samples, the k samples at either end dropped."""
+    return np.convolve(v, np.ones(k) / k, mode="same")[k:-k]
+
+
+def _numbered(raw: dict, k: int) -> dict:
+    return {j: _smooth(v, k) for j, v in raw.items()
+            if isinstance(j, int) and np.isfinite(v).all()}
+
+
 def rate_corr(raw: dict[int | str, np.ndarray], lay: logio.Layout) -> dict[str, dict]:
     """For each mapped angle (p, e, lambda): the correlation of every numbered row with the
     angle's time derivative, both averaged over RATE_SMOOTH_S (the encoder's quantization
     makes a plain derivative noisy; over 0.2 s the true rate rows of every shipped log
     correlate above 0.98)."""
-    t = raw.get(lay.signals.get("t", 0))
-    if t is None or t.size < 50:
+    dt = _time_step(raw, lay)
+    k = 0 if dt is None else max(int(round(RATE_SMOOTH_S / dt)), 1)
+    if dt is None or raw[lay.signals.get("t", 0)].size < 4 * k:
         return {}
-    dt = float(np.median(np.diff(t)))
-    if not (math.isfinite(dt) and dt > 0):
-        return {}
-    k = max(int(round(RATE_SMOOTH_S / dt)), 1)
-    if t.size < 4 * k:
-        return {}
-
-    def smooth(v):
-        return np.convolve(v, np.ones(k) / k, mode="same")[k:-k]
-
-    rows = {j: smooth(v) for j, v in raw.items() if isinstance(j, int) and np.isfinite(v).all()}
+    rows = _numbered(raw, k)
     out = {}
     for ang in ("p", "e", "lambda"):
         ref = lay.signals.get(ang)
         if ref in rows:
-            g = smooth(np.gradient(raw[ref], dt))
+            g = _smooth(np.gradient(raw[ref], dt), k)
             out[ang] = {j: _corr(g, v) for j, v in rows.items() if j != ref}
     return out
 
@@ -207,17 +217,13 @@ def rate_corr(raw: dict[int | str, np.ndarray], lay: logio.Layout) -> dict[str, 
 def pitch_acc_corr(raw: dict, lay: logio.Layout) -> dict:
     """|corr| of every numbered row with the derivative of the mapped pitch rate (both
     averaged over SMOOTH_S)."""
+    dt = _time_step(raw, lay)
     p_dot = lay.signals.get("p_dot")
-    t = raw.get(lay.signals.get("t", 0))
-    if p_dot not in raw or t is None or t.size < 50:
-        return {}
-    dt = float(np.median(np.diff(t)))
-    if not (dt > 0 and np.isfinite(raw[p_dot]).all()):
+    if dt is None or p_dot not in raw or not np.isfinite(raw[p_dot]).all():
         return {}
     k = max(int(round(SMOOTH_S / dt)), 1)
-    acc = np.convolve(np.gradient(raw[p_dot], dt), np.ones(k) / k, mode="same")[k:-k]
-    return {j: abs(_corr(acc, np.convolve(v, np.ones(k) / k, mode="same")[k:-k]))
-            for j, v in raw.items() if isinstance(j, int) and np.isfinite(v).all()}
+    acc = _smooth(np.gradient(raw[p_dot], dt), k)
+    return {j: abs(_corr(acc, v)) for j, v in _numbered(raw, k).items()}
 
 
 # --- signatures and advice -------------------------------------------------------------------
