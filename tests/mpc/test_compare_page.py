@@ -103,3 +103,29 @@ def test_the_page_in_headless_chromium(page, tmp_path):
         assert t["rows"] == 3 and t["head"][0] == "controller"  # header, MPC, LQR baseline
     assert tables["checks"]["rows"] == 1 + len(SCENARIOS)
     assert shot.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_the_comparison_figure_has_units_and_legends():
+    import re
+
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    from hw.params import preset
+    from mpc import report
+    from mpc import scenarios as S
+    from mpc.compare import run_scenario
+
+    backend = matplotlib.get_backend()
+    design = preset("report_2019")
+    res = run_scenario(S.SCENARIOS["pitch_step"], design, S.perturbed(design))
+    fig = report.figure(res, 0.5)
+    assert isinstance(fig, Figure) and matplotlib.get_backend() == backend
+    assert [ax.get_ylabel() for ax in fig.axes] == ["p [rad]", "e_dot [rad/s]",
+                                                    "pitch p [rad]", "motor command [V]"]
+    for ax in fig.axes:
+        assert re.search(r"\[.+\]", ax.get_ylabel()) and ax.get_legend() is not None
+    assert fig.axes[-1].get_xlabel() == "t [s]"
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["MPC", "reference p_ref", res.lqr_name]
