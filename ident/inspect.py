@@ -486,10 +486,10 @@ def add_parser(sub) -> None:
     """Register ``inspect`` on ``heli-ident``'s subparsers."""
     p = sub.add_parser(
         "inspect", help="what a log holds, and advice on its layout",
-        description="Print the signals (units, ranges), sample time, duration, flight "
-                    "segments, glitches and hover windows of one log read through a layout, "
-                    "and advice when a row does not look like the signal it is mapped to. "
-                    "Exit 0 when the log reads cleanly and the row map looks right, 1 when "
+        description="Print the signals (units, ranges), sample time, duration, flight\n"
+                    "segments, glitches and hover windows of one log read through a layout,\n"
+                    "and advice when a row does not look like the signal it is mapped to.\n"
+                    "Exit 0 when the log reads cleanly and the row map looks right, 1 when\n"
                     "there is advice or a problem, 2 when the file cannot be read.",
         epilog="example:\n  heli-ident inspect data.m25__ang45.mat --layout ksteinsland_part1 "
                "--plot log.png",
