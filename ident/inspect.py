@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -433,10 +434,16 @@ def to_text(ins: Inspection) -> str:
         lines.append(f"  hover windows (0.5 s quasi-static): {h.shape[0]}" + (
             f", mean Vs {h[:, 0].mean():.3f} V at e {h[:, 1].min():.3f} .. "
             f"{h[:, 1].max():.3f} rad" if h.shape[0] else ""))
-    for p in ins.problems:
-        lines.append(f"  problem: {p}")
     for a in ins.advice:
         lines.append(f"  advice: {a}")
+    wrong = {m.group(1) for a in ins.advice
+             if (m := re.match(r"row \S+ mapped as '([^']+)' does not look like", a))}
+    for p in ins.problems:
+        m = re.search(r"signal '([^']+)'.*looks like degrees", p)
+        if m and m.group(1) in wrong:
+            # the unit is not the trouble when the row is another signal altogether
+            p += f" (but the row mapped as {m.group(1)!r} is another signal: see the advice)"
+        lines.append(f"  problem: {p}")
     if ins.ok:
         lines.append("  the row map looks right")
     return "\n".join(lines)

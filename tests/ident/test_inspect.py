@@ -197,3 +197,16 @@ def test_a_run_split_over_two_files(log_file, tmp_path, capsys):
     assert rc == 0 and out["n"] == 10_000
     assert {"p", "e", "lambda", "Vs", "Vd", "Vf", "Vb"} <= {s["name"] for s in out["signals"]}
     assert len(out["segments_s"]) == 1
+
+
+def test_travel_mapped_as_pitch_is_not_blamed_on_degrees(log_file, tmp_path, capsys):
+    raw = scipy.io.loadmat(log_file)["data"]
+    raw[4] *= 3.0  # travel winds up past the stops a pitch could reach (> 3.5 rad)
+    scipy.io.savemat(tmp_path / "wound.mat", {"data": raw})
+    rc = cli.main(["inspect", str(tmp_path / "wound.mat"), "--layout",
+                   str(_layout(tmp_path / "s.toml", (("p", "lambda"),)))])
+    text = capsys.readouterr().out
+    assert rc == 1
+    assert "row 4 mapped as 'p' does not look like pitch" in text and "set p = 6" in text
+    assert "looks like degrees" in text and "is another signal: see the advice" in text
+    assert text.index("advice:") < text.index("problem:")
