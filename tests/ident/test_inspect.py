@@ -165,3 +165,48 @@ def test_real_swapped_rows_get_advice(real_data, tmp_path):
     text = "\n".join(ins.advice)
     assert "row 8 mapped as 'p' does not look like pitch" in text and "set p = 6" in text
     assert "set Vd = 2, Vs = 3" in text
+
+
+def test_a_glitch_is_found_and_named(log_file, tmp_path, capsys):
+    raw = scipy.io.loadmat(log_file)["data"]
+    raw[3, 5000] = 1e4  # one Vs sample far outside any physical range, at t = 10 s
+    scipy.io.savemat(tmp_path / "glitch.mat", {"data": raw})
+    ins = I.inspect(tmp_path / "glitch.mat", _layout(tmp_path / "g.toml"))
+    assert ins.glitch_times == (10.0,)
+    assert any("voltage glitch" in p and "sample 5000" in p for p in ins.problems)
+    # the fitted stretches leave the glitch out, with its guard either side
+    assert all(not (a <= 10.0 <= b) for a, b in ins.segments) and len(ins.segments) == 2
+    assert not ins.advice  # the row map itself is right
+    rc = cli.main(["inspect", str(tmp_path / "glitch.mat"), "--layout",
+                   str(tmp_path / "g.toml")])
+    assert rc == 1 and "glitches: 1 sample(s), first at 10.000 s" in capsys.readouterr().out
+
+
+def test_a_run_split_over_two_files(log_file, tmp_path, capsys):
+    raw = scipy.io.loadmat(log_file)["data"]
+    scipy.io.savemat(tmp_path / "enc.mat", {"enc": raw[[0, 4, 5, 6, 7, 8, 9]]})
+    scipy.io.savemat(tmp_path / "cmd.mat", {"cmd": raw[[0, 2, 3]]})
+    lay = tmp_path / "pair.toml"
+    lay.write_text('name = "pair"\n'
+                   '[[part]]\nvariable = "enc"\n[part.signals]\n'
+                   't = 0\nlambda = 1\nlambda_dot = 2\np = 3\np_dot = 4\ne = 5\ne_dot = 6\n'
+                   '[[part]]\nvariable = "cmd"\n[part.signals]\nt = 0\nVd = 1\nVs = 2\n')
+    rc = cli.main(["inspect", f"{tmp_path / 'enc.mat'}+{tmp_path / 'cmd.mat'}", "--layout",
+                   str(lay), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["n"] == 10_000
+    assert {"p", "e", "lambda", "Vs", "Vd", "Vf", "Vb"} <= {s["name"] for s in out["signals"]}
+    assert len(out["segments_s"]) == 1
+
+
+def test_travel_mapped_as_pitch_is_not_blamed_on_degrees(log_file, tmp_path, capsys):
+    raw = scipy.io.loadmat(log_file)["data"]
+    raw[4] *= 3.0  # travel winds up past the stops a pitch could reach (> 3.5 rad)
+    scipy.io.savemat(tmp_path / "wound.mat", {"data": raw})
+    rc = cli.main(["inspect", str(tmp_path / "wound.mat"), "--layout",
+                   str(_layout(tmp_path / "s.toml", (("p", "lambda"),)))])
+    text = capsys.readouterr().out
+    assert rc == 1
+    assert "row 4 mapped as 'p' does not look like pitch" in text and "set p = 6" in text
+    assert "looks like degrees" in text and "is another signal: see the advice" in text
+    assert text.index("advice:") < text.index("problem:")
