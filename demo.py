@@ -42,12 +42,15 @@ class StageError(HelilabError):
     """A demo stage's command returned a non-zero exit code."""
 
 
-def _call(main, argv: list[str]) -> str:
-    """Run a CLI's ``main(argv)`` in process; its stdout is returned, stderr passes."""
+def _call(main, argv: list[str], ok: tuple[int, ...] = (0,)) -> str:
+    """Run a CLI's ``main(argv)`` in process; its stdout is returned, stderr passes.
+
+    ``ok``: the exit codes that are not a failed stage.
+    """
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(argv)
-    if rc != 0:
+    if rc not in ok:
         raise StageError(f"{main.__module__} {' '.join(argv)} exited with {rc}")
     return buf.getvalue()
 
@@ -85,7 +88,8 @@ def stage_compare(out: Path, plant_toml: str, log) -> dict:
 
     data = json.loads(_call(compare_cli.main, ["--params", plant_toml, "--design",
                                                "report_2019", "--scenarios", "all",
-                                               "--out", str(out), "--json", "--quiet"]))
+                                               "--out", str(out), "--json", "--quiet"],
+                                 ok=(0, 1)))  # 1: a check NOT MET, listed below
     for row in data["scenarios"]:
         if "check" not in row:
             log(f"  {row['scenario']:18s} skipped: {row['note']}")
