@@ -229,6 +229,7 @@ def note(args: argparse.Namespace, prog: str, text: str) -> None:
 # --- progress ------------------------------------------------------------------------------
 
 _ITER = re.compile(r"iteration\s+(\d+): cost ([-+0-9.eEnaif]+)")
+_PASS = re.compile(r"^stage (\d+): ")
 
 
 class Progress:
@@ -274,7 +275,8 @@ class Progress:
         if m:
             self.step(int(m.group(1)), self.steps_per_stage, cost=float(m.group(2)))
         else:
-            self.stage(message.strip())
+            # the solver numbers its re-weighting passes "stage N"; they are stages here
+            self.stage(_PASS.sub(r"re-weighting pass \1: ", message.strip()))
 
     def _write(self, line: str, transient: bool = False) -> None:
         if self.quiet:

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from hw.errors import SolverError
+from hw.files import atomic_path
 
 _LOADED: dict[str, ctypes.CDLL] = {}
 
@@ -64,10 +65,8 @@ def build_shared(source: str, stem: str) -> Path:
         if proc.returncode != 0:
             raise SolverError(f"compiling {stem} failed: {proc.stderr.strip()[:500]}")
         # rename is atomic, so parallel test workers never load a half-written library
-        fd, tmp_lib = tempfile.mkstemp(dir=cache_dir(), suffix=".so.tmp")
-        os.close(fd)
-        shutil.copyfile(out, tmp_lib)
-        os.replace(tmp_lib, lib)
+        with atomic_path(lib, suffix=".so.tmp") as tmp_lib:
+            shutil.copyfile(out, tmp_lib)
     return lib
 
 

@@ -148,6 +148,9 @@ def _fmt(v) -> str:
 def _cmd_validate(a) -> int:
     params = hwp.resolve(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
+    unexcited = trust.excitation_problems(logs)
+    if unexcited:
+        raise SolverError(f"nothing to validate on: {unexcited[0]}", "unexcited")
     ref = hwp.resolve(a.reference)
     out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
     empty = [m["log"] for m in out["logs"] if m["n_windows"] == 0]

@@ -173,3 +173,33 @@ def test_iteration_cap_is_a_failure(tmp_path, capsys):
     run_case(ident_cli.main, "heli-ident",
              Case("cap", ("fit", "syn.npz", "--out", "fit.toml", "--max-iter", "1"), 1,
                   ("without converging", "--max-iter", "nothing written")), tmp_path, capsys)
+
+
+def test_undetermined_parameters_and_the_cap_are_named():
+    from types import SimpleNamespace
+
+    from ident.stats import ParamStats
+    from ident.trust import result_problems
+
+    params = (ParamStats("Kf", 0.14, 0.0, 0.14, 0.14, ""),  # zero-width: claims certainty
+              ParamStats("J_p", 0.05, float("nan"), 0.04, 0.06, ""),
+              ParamStats("J_e", 1.0, 0.01, 0.98, 1.02, ""))
+    fit = SimpleNamespace(solution=SimpleNamespace(converged=False, iterations=60),
+                          stats=SimpleNamespace(params=params), log_fits=())
+    probs = result_problems(fit)
+    assert len(probs) == 2 and "without converging" in probs[0]
+    assert "['Kf', 'J_p']" in probs[1] and "J_e" not in probs[1]
+
+
+def test_unexcited_log_cannot_validate(tmp_path, capsys):
+    save_npz(tmp_path / "hover.npz", _still(3000, 7.9, 0.0, 2))
+    run_case(ident_cli.main, "heli-ident",
+             Case("v", ("validate", "--params", "heli_3_10", "hover.npz"), 1,
+                  ("hover.npz", "not excited")), tmp_path, capsys)
+
+
+def test_rig_defaults_to_the_layouts():
+    assert ident_cli._layout_rig("pederhly_lab1", []) == "heli_1_2"
+    assert ident_cli._layout_rig("ksteinsland_part1", []) == "heli_3_10"
+    lg = hwlog.Log([0.0, 0.002], {}, meta={"rig": "heli_1_2"})
+    assert ident_cli._layout_rig(None, [lg]) == "heli_1_2"
