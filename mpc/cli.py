@@ -6,16 +6,16 @@ Example::
 
 Both controllers are designed on ``--design`` (default: the report's Table 1).
 ``--params`` is the plant, as in ``heli-sim``: the parameters of the simulated
-rig (e.g. the identified one). The scenarios marked "design plant" run on the
-design itself (the nominal case); the mismatch scenarios run on ``--params``,
-or without it on a documented perturbation of the design
+rig (e.g. the identified one). The nominal scenarios run on the design itself;
+the mismatch scenarios (mismatch, mismatch_large) run on ``--params``, or
+without it on a documented perturbation of the design
 (:func:`mpc.scenarios.perturbed`). Writes ``metrics.md``, ``metrics.json``,
 one ``<scenario>.png`` per scenario and ``index.html`` into ``--out`` (built
 whole in a temporary folder, then renamed into place), and prints the checks
 table at the end.
 
-Exit 0 every check met, 1 a check NOT MET or a run failed (the outputs are
-still written), 2 bad usage or input.
+Exit 0 every check met; 1 a check NOT MET (the outputs are written, the table
+says which) or a run failed; 2 bad usage or input.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from mpc.report import check, checks_table, write_all
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-compare", description=__doc__)
     ap.add_argument("--params", default=None,
-                    help=cli.PARAMS_HELP + " of the mismatch scenarios; default: the "
-                         "design perturbed")
+                    help=cli.PARAMS_HELP + "; here the plant of the mismatch scenarios "
+                         "(default: the design perturbed)")
     ap.add_argument("--design", default="report_2019",
                     help="parameters both controllers are designed on (preset or TOML)")
     ap.add_argument("--scenarios", default="all",
