@@ -73,8 +73,8 @@ def stage_identify(out: Path, log) -> dict:
     worst = max(abs(v["value"] / getattr(truth, k) - 1) for k, v in fit["estimates"].items()
                 if getattr(truth, k) != 0)
     mine, ref = val["pooled"]["ahead_change"], val["reference_pooled"]["ahead_change"]
-    log(f"  {fit['structure']}: {fit['solver']['iterations']} iterations, "
-        f"{fit['solver']['seconds']:.1f} s; worst parameter error vs the truth "
+    log(f"  {fit['structure']}: {fit['solver']['iterations']} iterations (last stage), "
+        f"{fit['wall_seconds']:.1f} s wall time; worst parameter error vs the truth "
         f"{100 * worst:.1f} %")
     log(f"  held-out 0.5 s change fit p/e/lambda: {mine['p']:.0f}/{mine['e']:.0f}/"
         f"{mine['lambda']:.0f} % (Table 1: {ref['p']:.0f}/{ref['e']:.0f}/{ref['lambda']:.0f} %)")

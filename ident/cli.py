@@ -107,7 +107,8 @@ def _cmd_fit(a) -> int:
         if a.report:
             report.fill_report(res, fitting.experiments(logs, a.max_travel_rate),
                                outs.folder(a.report, report.REPORT_KIND, "--report"))
-    summ = res.summary()
+    # the whole job's wall time (solver.seconds covers only the last solve)
+    summ = res.summary() | {"wall_seconds": say.elapsed}
     say.done("fit done")
     if a.json or a.json_out:
         cli.emit_json(a, summ, report.to_json(summ))

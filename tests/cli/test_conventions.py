@@ -141,7 +141,8 @@ def test_fit_reports_its_real_wall_time(tmp_path, capsys):
                tmp_path / "syn.npz")
     t0 = time.monotonic()
     rc = ident_cli.main(["fit", str(tmp_path / "syn.npz"), "--out", str(tmp_path / "f.toml"),
-                         "--structure", "lag", "--no-hover"])
+                         "--structure", "lag", "--no-hover", "--json-out",
+                         str(tmp_path / "f.json")])
     wall = time.monotonic() - t0
     cap = capsys.readouterr()
     assert rc == 0, cap.err
@@ -149,3 +150,4 @@ def test_fit_reports_its_real_wall_time(tmp_path, capsys):
     # the printed time covers the whole job (every stage), not the last solve: within
     # the 0.1 s of its rounding and the time before the reporter starts and after it ends
     assert wall - 1.0 <= shown <= wall + 0.1
+    assert wall - 1.0 <= json.loads((tmp_path / "f.json").read_text())["wall_seconds"] <= wall
