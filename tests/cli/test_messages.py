@@ -105,6 +105,7 @@ def work(tmp_path_factory) -> Path:
     full = (w / "run.npz").read_bytes()
     (w / "truncated.npz").write_bytes(full[: len(full) // 2])
     (w / "out_dir").mkdir()
+    (w / "out_dir.fmu").mkdir()
     (w / "a_file").write_text("x")
     return w
 
@@ -189,6 +190,44 @@ def _number_cases() -> list[tuple[object, str, Case]]:
                     ("--duration",)))
               for v in ("0.001", "0", "inf", "1e9")]
     return cases
+
+
+def _other_command_cases() -> list[tuple[object, str, Case]]:
+    """The same kinds of bad file, through the other commands' own options."""
+    return [
+        (simcli.main, "heli-sim", Case("sim-params-folder", ("--params", "params_dir.toml",
+                                                             "--out", "s"), 2,
+                                       ("params_dir.toml", "folder"))),
+        (simcli.main, "heli-sim", Case("sim-params-latin1", ("--params", "params_latin1.toml",
+                                                             "--out", "s"), 2,
+                                       ("params_latin1.toml", "UTF-8"))),
+        (cmp_cli.main, "heli-compare", Case("cmp-design-folder", ("--design", "params_dir.toml",
+                                                                  "--out", "c"), 2,
+                                            ("params_dir.toml", "folder"))),
+        (fmu_cli.main, "heli-fmu", Case("fmu-check-folder", ("check", "log_dir.npz"), 2,
+                                        ("log_dir.npz", "folder"))),
+        (fmu_cli.main, "heli-fmu", Case("fmu-check-not-zip", ("check", "text.npz"), 2,
+                                        ("text.npz", "not a readable FMU"))),
+        (fmu_cli.main, "heli-fmu", Case("fmu-export-to-folder", ("export", "--params",
+                                                                 "report_2019", "--out",
+                                                                 "out_dir.fmu"), 2,
+                                        ("out_dir.fmu", "folder"))),
+        (fmu_cli.main, "heli-fmu", Case("fmu-export-params-latin1", (
+            "export", "--params", "params_latin1.toml", "--out", "h.fmu"), 2,
+            ("params_latin1.toml", "UTF-8"))),
+        (est_cli.main, "heli-estimate", Case("noise-log-latin1", (
+            "noise", "log_latin1.csv", "--layout", "layouts/required_5.toml"), 2,
+            ("required_5.toml", "required"))),
+        (est_cli.main, "heli-estimate", Case("filter-params-folder", (
+            "filter", "run.csv", "--layout", "layouts/latin1.toml", "--params",
+            "params_dir.toml"), 2, ("params_dir.toml", "folder"))),
+    ]
+
+
+@pytest.mark.parametrize("main,prog,case", _other_command_cases(),
+                         ids=lambda c: getattr(c, "name", ""))
+def test_other_commands_corpus(work, capsys, main, prog, case):
+    run_case(main, prog, case, work, capsys)
 
 
 @pytest.mark.parametrize("case", _layout_cases(), ids=lambda c: c.name)
