@@ -19,12 +19,14 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import glob
 import json
 import os
 import shutil
 import signal
 import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -34,6 +36,9 @@ from hw.errors import ConfigError, OutputError, Terminated
 #: Name of the marker file in every output folder helilab writes.
 MARKER = ".helilab-output"
 _TMP_SUFFIX = ".helilab-tmp"
+#: A temporary of an output set older than this (s) was left by a killed run
+#: (SIGKILL, a power cut: no cleanup ran); the next run of the same output removes it.
+STALE_S = 24 * 3600.0
 
 
 def umask() -> int:
@@ -259,6 +264,20 @@ def _output_error(exc: OSError, what: str, target: Path, tmp_map: dict[Path, Pat
     return err
 
 
+def _sweep_stale(out: Path) -> None:
+    """Remove this output's own temporaries that a killed run left (older than STALE_S)."""
+    now = time.time()
+    for p in out.parent.glob(f".{glob.escape(out.name)}.*{_TMP_SUFFIX}*"):
+        try:
+            if now - p.lstat().st_mtime > STALE_S:
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink()
+        except OSError:
+            pass  # another run's, or gone meanwhile: leave it
+
+
 class OutputSet:
     """Outputs staged in temporaries, published together (see :func:`output_set`)."""
 
@@ -275,6 +294,7 @@ class OutputSet:
         """
         out = check_output_dir(path, kind, force=self.force, what=what)
         out.parent.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(out)
         tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.",
                                     suffix=_TMP_SUFFIX))
         self._dirs.append((tmp, out, kind, what))
@@ -286,6 +306,7 @@ class OutputSet:
         out = Path(os.path.abspath(path))
         check_file_target(out, what)
         out.parent.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(out)
         fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.",
                                    suffix=_TMP_SUFFIX + out.suffix)
         os.close(fd)

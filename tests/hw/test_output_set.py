@@ -18,6 +18,7 @@ import stat
 import subprocess
 import sys
 import textwrap
+import time
 import tomllib
 from pathlib import Path
 
@@ -257,3 +258,19 @@ def test_temporaries_are_hidden_siblings(tmp_path):
         assert tmp.name.startswith(".o.") and tmp.name.endswith(".helilab-tmp")
         assert tmp.parent == tmp_path
     assert (tmp_path / "o").is_dir() and not tmp.exists()
+
+
+def test_temporaries_of_a_killed_run_are_swept_when_stale(tmp_path):
+    stale = tmp_path / ".o.abc123.helilab-tmp"
+    stale.mkdir()
+    (stale / "half.png").write_bytes(b"half")
+    fresh = tmp_path / ".o.def456.helilab-tmp"
+    fresh.mkdir()
+    other = tmp_path / ".other.abc.helilab-tmp"  # another output's: not this run's to sweep
+    other.mkdir()
+    old = time.time() - files.STALE_S - 60
+    for p in (stale, other):
+        os.utime(p, (old, old))
+    with files.output_dir(tmp_path / "o", KIND) as d:
+        (d / "f.txt").write_text("x")
+    assert not stale.exists() and fresh.exists() and other.exists()
