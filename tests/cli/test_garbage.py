@@ -203,3 +203,20 @@ def test_rig_defaults_to_the_layouts():
     assert ident_cli._layout_rig("ksteinsland_part1", []) == "heli_3_10"
     lg = hwlog.Log([0.0, 0.002], {}, meta={"rig": "heli_1_2"})
     assert ident_cli._layout_rig(None, [lg]) == "heli_1_2"
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("swap", [("Vs = 3", "p = 6"), ("e = 8", "lambda = 4")])
+def test_swapped_rows_of_a_real_log_point_at_the_row_map(real_data, tmp_path, capsys, swap):
+    from importlib import resources
+
+    text = (resources.files("hw") / "layouts" / "ksteinsland_part1.toml").read_text()
+    a, b = swap  # exchange the two rows
+    (ka, ra), (kb, rb) = (s.split(" = ") for s in swap)
+    text = text.replace(f"\n{a}\n", f"\n{ka} = {rb}\n").replace(f"\n{b}\n", f"\n{kb} = {ra}\n")
+    (tmp_path / "swap.toml").write_text(text)
+    log = real_data / "KSteinsland/1_monovariable_control/data.m25__ang45.mat"
+    err = run_case(ident_cli.main, "heli-ident",
+                   Case("swap", ("fit", str(log), "--layout", "swap.toml", "--out", "f.toml"),
+                        2, (str(log), "row map")), tmp_path, capsys)
+    assert 'angle_unit = "deg"' not in err
