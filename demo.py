@@ -42,12 +42,15 @@ class StageError(HelilabError):
     """A demo stage's command returned a non-zero exit code."""
 
 
-def _call(main, argv: list[str]) -> str:
-    """Run a CLI's ``main(argv)`` in process; its stdout is returned, stderr passes."""
+def _call(main, argv: list[str], ok: tuple[int, ...] = (0,)) -> str:
+    """Run a CLI's ``main(argv)`` in process; its stdout is returned, stderr passes.
+
+    ``ok``: the exit codes that are not a failed stage.
+    """
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(argv)
-    if rc != 0:
+    if rc not in ok:
         raise StageError(f"{main.__module__} {' '.join(argv)} exited with {rc}")
     return buf.getvalue()
 
@@ -70,8 +73,8 @@ def stage_identify(out: Path, log) -> dict:
     worst = max(abs(v["value"] / getattr(truth, k) - 1) for k, v in fit["estimates"].items()
                 if getattr(truth, k) != 0)
     mine, ref = val["pooled"]["ahead_change"], val["reference_pooled"]["ahead_change"]
-    log(f"  {fit['structure']}: {fit['solver']['iterations']} iterations, "
-        f"{fit['solver']['seconds']:.1f} s; worst parameter error vs the truth "
+    log(f"  {fit['structure']}: {fit['solver']['iterations']} iterations (last stage), "
+        f"{fit['wall_seconds']:.1f} s wall time; worst parameter error vs the truth "
         f"{100 * worst:.1f} %")
     log(f"  held-out 0.5 s change fit p/e/lambda: {mine['p']:.0f}/{mine['e']:.0f}/"
         f"{mine['lambda']:.0f} % (Table 1: {ref['p']:.0f}/{ref['e']:.0f}/{ref['lambda']:.0f} %)")
@@ -85,7 +88,8 @@ def stage_compare(out: Path, plant_toml: str, log) -> dict:
 
     data = json.loads(_call(compare_cli.main, ["--params", plant_toml, "--design",
                                                "report_2019", "--scenarios", "all",
-                                               "--out", str(out), "--json", "--quiet"]))
+                                               "--out", str(out), "--json", "--quiet"],
+                                 ok=(0, 1)))  # 1: a check NOT MET, listed below
     for row in data["scenarios"]:
         if "check" not in row:
             log(f"  {row['scenario']:18s} skipped: {row['note']}")

@@ -181,7 +181,8 @@ def _cmd_fit(a) -> int:
             report.fill_report(res, exps, outs.folder(a.report, report.REPORT_KIND, "--report"),
                                extra={"validation": validation.score(
                                    res.params, {"fitted": exps}).as_dict()})
-    summ = res.summary()
+    # the whole job's wall time (solver.seconds covers only the last solve)
+    summ = res.summary() | {"wall_seconds": say.elapsed}
     say.done("fit done")
     if a.json or a.json_out:
         cli.emit_json(a, summ, report.to_json(summ))
@@ -235,6 +236,9 @@ def _cmd_validate(a) -> int:
         raise ConfigError("no logs to validate on: give LOG... or --group LAYOUT LOG...")
     params = hwp.resolve(a.params)
     logs = _read(a.logs, a.layout, a.allow_glitches)
+    unexcited = trust.excitation_problems(logs)
+    if unexcited:
+        raise SolverError(f"nothing to validate on: {unexcited[0]}", "unexcited")
     ref = hwp.resolve(a.reference)
     out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
     empty = [m["log"] for m in out["logs"] if m["n_windows"] == 0]
