@@ -28,6 +28,9 @@ DEGREE_SUSPECT_RAD = {"p": 3.5, "e": 2.0, "p_ref": 3.5, "e_acc": 2.0, "p_acc": 3
 GLITCH_CLAMP_FACTOR = 9.0
 #: Signals of a native log that mark "no sample at this tick" with NaN.
 IMU_PREFIX = "imu_"
+#: Key of a native log's meta: the names of further signals whose NaN means "no
+#: sample" (a rig session's round-trip time of a datagram that got no answer).
+MISSING_KEY = "nan_means_missing"
 
 
 def glitch_limit(lay) -> float:
@@ -114,9 +117,12 @@ def check_log(log: Log, *, required: tuple[str, ...] = (),
     rig = log.meta.get("rig")
     lay = Layout(name="native", signals={}, rig=rig if rig in PRESETS else None, source=src)
     # IMU rows of a simulated run hold NaN at the ticks without a new IMU sample
-    # (hw.sim); every other signal must be finite
+    # (hw.sim), and a log may name other such signals in its meta; every other
+    # signal must be finite
+    missing = set(log.meta.get(MISSING_KEY, ()))
     sig = {"t": log.t, **{k: v for k, v in log.signals.items()
-                          if k != "glitch" and not k.startswith(IMU_PREFIX)}}
+                          if k != "glitch" and not k.startswith(IMU_PREFIX)
+                          and k not in missing}}
     if log.n == 0:
         raise LogFormatError(f"{src}: signal 't': the log holds no samples")
     problems, glitch = validate(sig, lay, src, required=required,

@@ -61,13 +61,36 @@ def build_shared(source: str, stem: str) -> Path:
         src.write_text(source)
         out = Path(tmp, "lib.so")
         cmd = [c_compiler(), "-O2", "-fPIC", "-shared", "-o", str(out), str(src), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = run_compiler(cmd, tmp)
         if proc.returncode != 0:
             raise SolverError(f"compiling {stem} failed: {proc.stderr.strip()[:500]}")
         # rename is atomic, so parallel test workers never load a half-written library
         with atomic_path(lib, suffix=".so.tmp") as tmp_lib:
             shutil.copyfile(out, tmp_lib)
     return lib
+
+
+def run_compiler(cmd: list[str], scratch: str | os.PathLike) -> subprocess.CompletedProcess:
+    """Run a compiler command with its temporary files in ``scratch``.
+
+    The compiler's own temporaries (``cc*.s``, ``cc*.o``) go to ``scratch``
+    (a build folder the caller removes), not to ``$TMPDIR``: a run killed
+    mid-build leaves nothing behind. On an interruption the compiler gets
+    SIGTERM (it then removes its files) before the exception goes on.
+    """
+    env = dict(os.environ, TMPDIR=str(scratch))
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          env=env) as proc:
+        try:
+            out, err = proc.communicate()
+        except BaseException:
+            proc.terminate()
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 class NativeFunction:

@@ -20,7 +20,6 @@ import datetime as _dt
 import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 import uuid
 import zipfile
@@ -37,7 +36,7 @@ from hw.errors import ConfigError, SolverError
 from hw.files import atomic_path, check_file_target, sigterm_raises
 from hw.fmu import layout
 from hw.imu import imu_function
-from hw.native import c_compiler
+from hw.native import c_compiler, run_compiler
 from hw.params import RigParams, resolve
 
 #: Base-unit exponents (kg, m, s, A, rad) of every unit the FMU uses.
@@ -387,7 +386,7 @@ def compile_library(src: Path, fmi: int, out: Path) -> None:
            "-Wno-unused-variable", "-Wno-unused-function", f"-I{src}",
            *(str(src / f) for f in (*SOURCES, *wrapper_sources(fmi))),
            f"-Wl,--version-script={vscript}", "-Wl,-z,defs", "-o", str(out), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = run_compiler(cmd, src.parent)
     if proc.returncode != 0:
         raise SolverError(f"compiling the FMU failed: {proc.stderr.strip()[:2000]}")
 

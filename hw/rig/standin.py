@@ -378,5 +378,7 @@ def _to_log(t, xs, meas, us, refs, answered, wd, rtt, plant, cfg, st) -> Log:
     meta = {"source": "stand-in rig", "rig": plant.name, "plant_dt": PLANT_DT,
             "seed": cfg.seed, "config": {k: v for k, v in asdict(cfg).items()
                                          if k != "references"},
-            "link": st.summary()}
+            "link": st.summary(),
+            # a datagram without an answer has no round-trip time (hw.logcheck)
+            "nan_means_missing": ["rtt_us"]}
     return Log(t, sig, units, meta)

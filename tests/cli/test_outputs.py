@@ -102,8 +102,8 @@ def test_force_replaces_a_foreign_folder_and_marks_it(tmp_path, capsys):
     out.mkdir()
     (out / "old.txt").write_text("old")
     assert simcli.main(["--duration", "0.5", "--out", str(out), "--force", "--quiet"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == [files.MARKER, "log.npz", "plot.png",
-                                                     "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [files.MARKER, "design.mat", "log.npz",
+                                                     "plot.png", "summary.json"]
     assert files.read_marker(out)["kind"] == "heli-sim run"
     before = snapshot(tmp_path)
     # a second run replaces its own output without --force; nothing else changes
