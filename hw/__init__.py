@@ -3,7 +3,8 @@
 Modules: ``params`` (:class:`RigParams`, presets, TOML), ``model`` (the
 CasADi equations of motion), ``linear`` (linearization, ZOH, ranks),
 ``sim`` (RK4 plant and the closed-loop runner), ``references``, ``imu``,
-``log`` / ``logio`` (logs and real-log layouts), ``fmu`` / ``fmuplant``.
+``log`` / ``logio`` (logs and real-log layouts), ``fmu`` / ``fmuplant``,
+``rig`` (the real-time link to the rig's Simulink/QUARC model, the stand-in rig).
 Names below are imported on first use, so importing the package is free.
 """
 

@@ -141,7 +141,7 @@ def _cmd_serve(a) -> int:
                               v_max=design.v_max, safe=(a.safe_voltage, a.safe_voltage),
                               watchdog_s=a.watchdog_ms / 1e3, max_samples=a.max_samples,
                               duration_s=a.duration, idle_s=a.idle, block_rows=a.block_rows,
-                              realtime=a.rt)
+                              realtime=a.rt, cpu=a.cpu)
     meta = {"controller": a.controller, "estimator": a.estimator, "design": design.name,
             "rig": design.name, "command": "heli-rig serve"}
     srv = server.Server(cfg, chain, server.envelope_of(design), a.log, estimator=observe,
@@ -168,7 +168,8 @@ def _cmd_sim(a) -> int:
                             references=_references(a), seed=a.seed,
                             noise_angle=a.noise_angle, noise_rate=a.noise_rate, imu=a.imu,
                             watchdog_s=a.watchdog_ms / 1e3,
-                            safe=(a.safe_voltage, a.safe_voltage), impair=imp, realtime=a.rt)
+                            safe=(a.safe_voltage, a.safe_voltage), impair=imp, realtime=a.rt,
+                            cpu=a.cpu)
     if a.out and Path(a.out).exists() and not a.force:
         raise ConfigError(f"{a.out}: already exists (use --force to replace it)")
     log = standin.run(plant, cfg)
@@ -307,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--idle", type=_positive, help="stop after this many seconds of silence")
     s.add_argument("--block-rows", type=int, default=500, help="log rows per block")
     s.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
+    s.add_argument("--cpu", type=int, help="pin the server to this CPU")
     s.add_argument("--json", action="store_true", help="print the counters as JSON")
     s.set_defaults(func=_cmd_serve)
     m = sub.add_parser("sim", help="the stand-in rig on loopback")
@@ -330,6 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", help="rig-side log to write (.npz or .csv)")
     m.add_argument("--force", action="store_true", help="replace --out")
     m.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
+    m.add_argument("--cpu", type=int, help="pin the stand-in to this CPU")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_cmd_sim)
     t = sub.add_parser("stats", help="timing and fault counters of a session log")

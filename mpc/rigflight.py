@@ -8,7 +8,6 @@ on 1 s of silence after the stand-in finishes).
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -36,6 +35,19 @@ class Flight:
     sim: dict
     serve_rc: int | None
     sim_rc: int
+    stalls: list | None = None  # the probe's [(start, end)] ns CLOCK_REALTIME, if probed
+
+
+def start_probe(seconds: float, cpu: int | None) -> subprocess.Popen:
+    """The stall probe (:mod:`hw.rig.stalls`) with SCHED_FIFO, pinned to ``cpu``."""
+    args = [PY, "-m", "hw.rig.stalls", "--seconds", str(seconds), "--rt"]
+    if cpu is not None:
+        args += ["--cpu", str(cpu)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if "probing" not in proc.stderr.readline():
+        proc.kill()
+        raise RuntimeError("the stall probe did not start")
+    return proc
 
 
 def start_server(folder: Path, port: int, controller: str, *extra: str,
@@ -74,49 +86,60 @@ def run_sim(folder: Path, port: int, duration: float, *extra: str) -> tuple[dict
 
 
 def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=(),
-        kill_after: float | None = None, kill_signal=signal.SIGKILL) -> Flight:
+        kill_after: float | None = None, kill_signal=signal.SIGKILL,
+        probe_cpu: int | None | bool = False) -> Flight:
     """Serve ``controller`` and fly the stand-in rig against it for ``duration`` s.
 
     ``kill_after``: send ``kill_signal`` to the server that many seconds into
-    the flight (the stand-in keeps flying on its own).
+    the flight (the stand-in keeps flying on its own). ``probe_cpu``: run the
+    stall probe beside the server on that CPU (None: unpinned; False: none).
     """
     folder.mkdir(parents=True, exist_ok=True)
     port = free_port()
     srv = start_server(folder, port, controller, "--idle", "1", *serve_args)
+    probe = None
     try:
+        if probe_cpu is not False:
+            probe = start_probe(duration + 30.0, probe_cpu)  # covers the stand-in's start
         if kill_after is None:
             sim_stats, sim_rc = run_sim(folder, port, duration, *sim_args)
         else:
-            env = dict(os.environ)
             sim = subprocess.Popen([PY, "-m", "mpc.rigcli", "sim", "--port", str(port),
                                     "--duration", str(duration), "--out",
                                     str(folder / "rig.npz"), "--force", "--json", *sim_args],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                   cwd=folder, env=env)
-            rig_log = folder / "rig.npz"
-            # the stand-in starts flying ~1-10 s after launch (imports): wait for answers
+                                   cwd=folder)
+            # the stand-in starts flying seconds after launch (imports): wait until the
+            # session log holds its first block (1 s of answers), then count from there
             t0 = time.monotonic()
-            while time.monotonic() - t0 < 120 and _answered(folder) < 1:
+            while time.monotonic() - t0 < 120 and _logged(folder) < 1:
                 time.sleep(0.05)
             time.sleep(kill_after)
             srv.send_signal(kill_signal)
             out, err = sim.communicate(timeout=duration + 120)
+            if not out.strip():
+                raise RuntimeError(f"heli-rig sim failed ({sim.returncode}): {err}")
             sim_stats, sim_rc = json.loads(out), sim.returncode
-            assert rig_log.exists(), err
         out, err = srv.communicate(timeout=30)
+        stalls = None
+        if probe is not None:
+            probe.terminate()  # it has seen the whole flight; its SIGTERM ends it early
+            pout, _ = probe.communicate(timeout=30)
+            stalls = json.loads(pout)["stalls"] if pout.strip() else None
     finally:
-        if srv.poll() is None:
-            srv.kill()
-            srv.wait()
+        for p in (srv, probe):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
     serve_stats = json.loads(out) if out.strip() else None
     path = folder / "session.npz"
     session = hlog.load(path) if path.exists() else None
     return Flight(session, hlog.load(folder / "rig.npz"), serve_stats, sim_stats,
-                  srv.returncode, sim_rc)
+                  srv.returncode, sim_rc, stalls)
 
 
-def _answered(folder: Path) -> int:
-    """Whole blocks in the session log so far (it grows once per 500 samples)."""
+def _logged(folder: Path) -> int:
+    """Rows in the session log so far (it grows by a block of 500 once a second)."""
     p = folder / "session.npz"
     if not p.exists():
         return 0

@@ -32,7 +32,7 @@ from hw import model
 from hw.errors import ConfigError
 from hw.params import E_STOP, RigParams
 from hw.references import REF_NAMES
-from hw.rig import net
+from hw.rig import net, stalls
 from hw.rig import packet as pk
 from hw.rig.session import SessionWriter
 from hw.sim import MEAS_NAMES
@@ -128,7 +128,8 @@ class ServerConfig:
     answered when not armed and at the stop (V). Stops on the first of
     max_samples (answered samples), duration_s (wall time from the first
     sample) and idle_s (no datagram for that long after the first); None =
-    no limit. block_rows: session-log rows per block.
+    no limit. block_rows: session-log rows per block. realtime: ask for
+    SCHED_FIFO; cpu: pin the loop to that CPU.
     """
 
     host: str = "127.0.0.1"
@@ -142,6 +143,7 @@ class ServerConfig:
     idle_s: float | None = None
     block_rows: int = 500
     realtime: bool = False
+    cpu: int | None = None
 
     def __post_init__(self) -> None:
         if not self.v_min < self.v_max:
@@ -169,7 +171,8 @@ class LinkStats:
     late: int = 0  # answered more than 2 ms after the datagram reached the socket
     late_causes: dict[str, int] = field(default_factory=lambda: {
         "queued": 0, "controller": 0, "preempted_in_step": 0, "send": 0})
-    late_samples: list = field(default_factory=list)  # [seq, latency us, cause] (first 200)
+    #: [seq, latency us, cause, kernel arrival ns CLOCK_REALTIME] of the first 1000
+    late_samples: list = field(default_factory=list)
     levels: dict[str, int] = field(default_factory=dict)  # answers per chain stage
     stage_failures: dict[str, int] = field(default_factory=dict)
     estimator_failures: int = 0
@@ -286,6 +289,7 @@ class Server:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 handlers[sig] = signal.signal(
                     sig, lambda s, f: self.request_stop(signal.Signals(s).name))
+        stalls.pin(cfg.cpu)
         if cfg.realtime:
             self.sched = net.try_realtime()
         gc.collect()
@@ -398,7 +402,7 @@ class Server:
             imu = dec[pk.D_IMU] if flags & pk.Flag.IMU_VALID else None
             s0 = perf()
             c0 = thread_ns()
-            x_hat = meas
+            x_hat = meas.copy()  # a controller may keep it; the decode buffer is reused
             if not flags & pk.Flag.ARMED:
                 u, level = safe, pk.SAFE_LEVEL
                 status |= pk.Status.SAFE
@@ -439,8 +443,8 @@ class Server:
                 cause = self._late_cause(lat_ns, queue_ns, s1 - s0, c1 - c0)
                 st.late += 1
                 st.late_causes[cause] += 1
-                if len(st.late_samples) < 200:
-                    st.late_samples.append([seq, round(lat_ns / 1e3, 1), cause])
+                if len(st.late_samples) < 1000:
+                    st.late_samples.append([seq, round(lat_ns / 1e3, 1), cause, k_ns])
             if self.log is not None:
                 row = self.log.row()
                 row[c_t], row[c_seq], row[c_flags] = t, seq, flags

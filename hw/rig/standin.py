@@ -35,7 +35,7 @@ from hw.imu import Imu
 from hw.log import Log
 from hw.params import RigParams
 from hw.references import REF_NAMES, References
-from hw.rig import net
+from hw.rig import net, stalls
 from hw.rig import packet as pk
 from hw.sim import (
     MEAS_NAMES,
@@ -126,6 +126,7 @@ class RigConfig:
     e0: float | None = None
     impair: Impairments = field(default_factory=Impairments)
     realtime: bool = False
+    cpu: int | None = None
     spin_s: float = 0.0003
 
     def __post_init__(self) -> None:
@@ -149,7 +150,7 @@ class RigStats:
     applied: int = 0  # ticks with their own answer in time
     missed: int = 0  # ticks without one (held the last voltages or the safe ones)
     late: int = 0  # answers that came after their tick's period (not applied)
-    late_seqs: list = field(default_factory=list)  # the first 200 of them
+    late_seqs: list = field(default_factory=list)  # the first 1000 of them
     bad_answers: int = 0
     watchdog_events: int = 0
     watchdog_ticks: int = 0
@@ -206,6 +207,7 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
     sock = net.open_udp(cfg.host, 0, timeout=None)
     sock.setblocking(False)
     dest = (cfg.host, cfg.port)
+    stalls.pin(cfg.cpu)
     if cfg.realtime:
         st.scheduler = net.try_realtime()
     pending: list[tuple[int, int, bytes]] = []  # (due ns, order, datagram)
@@ -348,7 +350,7 @@ def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt
         if seq != k:
             # the answer to an earlier tick: it came after that tick's period
             st.late += 1
-            if len(st.late_seqs) < 200:
+            if len(st.late_seqs) < 1000:
                 st.late_seqs.append(seq)
             continue
         arrival = k_ns or net.realtime_ns()
@@ -356,7 +358,7 @@ def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt
         rtt[k] = rtt_ns / 1e3
         if rtt_ns > PERIOD_NS:
             st.late += 1
-            if len(st.late_seqs) < 200:
+            if len(st.late_seqs) < 1000:
                 st.late_seqs.append(seq)
             continue
         got = (vf, vb)

@@ -18,6 +18,7 @@ import pytest
 
 from hw import params, sim
 from hw.rig import packet as pk
+from hw.rig import stalls
 from hw.rig.standin import SensorNoise
 from ident import cli as ident_cli
 from mpc import baseline, rigcli
@@ -51,14 +52,49 @@ def _flight(tmp_path_factory, plant_toml, controller, seconds, extra=(),
                serve_args=["--params", plant_toml, "--rt", *serve_args_extra], **kw)
 
 
+#: The long flights pin the stand-in and the server to CPUs of their own and run the
+#: stall probe beside the server (hw.rig.stalls), when the machine has two CPUs.
+PINNED = (os.cpu_count() or 1) >= 2
+
+
+def _timed_flight(tmp_path_factory, plant_toml, controller):
+    if PINNED:
+        return _flight(tmp_path_factory, plant_toml, controller, SECONDS, extra=["--cpu", "0"],
+                       serve_args_extra=["--cpu", "1"], probe_cpu=1)
+    return _flight(tmp_path_factory, plant_toml, controller, SECONDS, probe_cpu=None)
+
+
 @pytest.fixture(scope="module")
 def lqri_flight(tmp_path_factory, plant_toml):
-    return _flight(tmp_path_factory, plant_toml, "lqri", SECONDS)
+    return _timed_flight(tmp_path_factory, plant_toml, "lqri")
 
 
 @pytest.fixture(scope="module")
 def mpc_flight(tmp_path_factory, plant_toml):
-    return _flight(tmp_path_factory, plant_toml, "mpc", SECONDS)
+    return _timed_flight(tmp_path_factory, plant_toml, "mpc")
+
+
+def _check_late(name, f):
+    """At most 0.1 % of the answers late for a reason of the bridge's own.
+
+    A late answer whose time at the server overlaps a stall of the server's CPU
+    (the probe beside it, SCHED_FIFO as the server, was not run either) was
+    late because of the machine; those are counted and printed apart.
+    """
+    s, r = f.serve, f.sim
+    st = f.stalls or []
+    machine = {x[0] for x in s["late_samples"]
+               if stalls.inside(x[3], x[3] + int(x[1] * 1e3), st)}
+    server_own = s["late"] - len(machine)
+    rig_unexplained = r["late"] - sum(1 for q in r["late_seqs"] if q in machine)
+    stall_ms = sum(b - a for a, b in st) / 1e6
+    print(f"  {name}: late answers at the server {s['late']} of {s['answered']} "
+          f"({100 * s['late'] / s['answered']:.3f} %), {len(machine)} of them inside a stall "
+          f"of the server's CPU (the probe saw {len(st)} stalls > 1.5 ms, {stall_ms:.0f} ms "
+          f"in all), {server_own} the bridge's own ({100 * server_own / s['answered']:.3f} "
+          f"%); at the rig {r['late']} late, {rig_unexplained} not explained by a stall")
+    assert server_own <= LATE_SHARE * s["answered"]
+    assert rig_unexplained <= LATE_SHARE * r["ticks"]
 
 
 def _offline(ctrl, seconds):
@@ -78,7 +114,7 @@ def _report(name, f):
           f"{np.median(f.session['lat_us']):.0f} us, p99 "
           f"{np.percentile(f.session['lat_us'], 99):.0f} us")
     if s["late_samples"]:
-        print(f"  late answers [seq, us, cause]: {s['late_samples'][:20]}")
+        print(f"  late answers [seq, us, cause, arrival ns]: {s['late_samples'][:12]}")
 
 
 def _check_equal_to_offline(f, off, name):
@@ -109,8 +145,7 @@ def test_lqri_flight_equals_offline_and_answers_on_time(lqri_flight):
     assert f.serve["levels"]["lqri"] == f.serve["answered"]  # no fallback needed
     assert f.serve["answered"] == f.sim["ticks"] == int(round(SECONDS / 0.002))
     _check_equal_to_offline(f, _offline(baseline.LQRI(PLANT), SECONDS), "lqri")
-    assert f.serve["late"] <= LATE_SHARE * f.serve["answered"]
-    assert f.sim["late"] <= LATE_SHARE * f.sim["ticks"]
+    _check_late("lqri", f)
 
 
 def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
@@ -121,8 +156,7 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
     fallbacks = f.serve["answered"] - f.serve["levels"]["mpc"]
     assert fallbacks == 0, f.serve["levels"]
     _check_equal_to_offline(f, _offline(MpcController(PLANT, MpcConfig()), SECONDS), "mpc")
-    assert f.serve["late"] <= LATE_SHARE * f.serve["answered"]
-    assert f.sim["late"] <= LATE_SHARE * f.sim["ticks"]
+    _check_late("mpc", f)
 
 
 def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
