@@ -9,7 +9,7 @@ function [seq, status, Vf, Vb, ok] = heli_unpack(bytes)
 %
 %   Status: bits 0-7 the fallback level (255 = safe voltages), 256
 %   V_CLIPPED, 512 REF_CLIPPED, 1024 GAP, 2048 SAFE, 4096 STOP (hold these
-%   voltages, the server stops). Layout: docs/rig-bridge.md.
+%   voltages, the server stops), 8192 RESTARTED (controllers started afresh). Layout: docs/rig-bridge.md.
     seq = uint32(0); status = uint32(0); Vf = 0; Vb = 0; ok = false;
     bytes = uint8(bytes(:)');
     if numel(bytes) ~= 32

@@ -170,8 +170,14 @@ def _cmd_sim(a) -> int:
                             watchdog_s=a.watchdog_ms / 1e3,
                             safe=(a.safe_voltage, a.safe_voltage), impair=imp, realtime=a.rt,
                             cpu=a.cpu)
-    if a.out and Path(a.out).exists() and not a.force:
-        raise ConfigError(f"{a.out}: already exists (use --force to replace it)")
+    if a.out and Path(a.out).exists():
+        if not a.force:
+            raise ConfigError(f"{a.out}: already exists (use --force to replace it)")
+        try:
+            hlog.load(a.out)
+        except LogFormatError:
+            raise ConfigError(f"{a.out}: exists and is not a helilab log; not replacing "
+                              f"it") from None
     log = standin.run(plant, cfg)
     st = log.meta["link"]
     if a.out:

@@ -79,6 +79,7 @@ class Status(IntFlag):
     GAP = 0x400  # samples were lost just before this one
     SAFE = 0x800  # safe voltages: not armed, or stopping
     STOP = 0x1000  # the server is stopping: hold these voltages
+    RESTARTED = 0x2000  # the controllers started afresh at this sample (new run, link loss)
 
 
 SAFE_LEVEL = 0xFF

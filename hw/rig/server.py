@@ -375,7 +375,10 @@ class Server:
                 st.missing += gap
                 if gap < 1000:
                     missing.update(range(newest + 1, seq))
-            if flags & pk.Flag.RESET or silent:
+            restarted = bool(flags & pk.Flag.RESET or silent)
+            if restarted:
+                # a new run, or samples resuming after a link loss: the rig has held its
+                # safe voltages meanwhile, so integrators and plans start afresh
                 self._reset_all()
             silent = False
             newest = seq
@@ -393,7 +396,7 @@ class Server:
             t = dec[pk.D_T]
             meas = dec[pk.D_MEAS]
             r[:] = dec[pk.D_REF]
-            status = 0
+            status = pk.Status.RESTARTED if restarted else 0
             if env.clip(r):
                 status |= pk.Status.REF_CLIPPED
                 st.ref_clipped += 1

@@ -184,3 +184,14 @@ def test_budgets_stop_the_loop_by_themselves():
     th.join(5.0)
     assert not th.is_alive() and srv.stats.stop_reason == "idle"
     assert srv.stats.link_lost == 1  # the 50 ms watchdog saw the silence first
+
+
+def test_stall_intervals_overlap():
+    from hw.rig import stalls
+
+    st = [(100, 200), (500, 900)]
+    assert stalls.inside(150, 160, st) and stalls.inside(50, 120, st)
+    assert stalls.inside(850, 1000, st)
+    assert not stalls.inside(200, 500, st)  # touching the ends is not overlapping
+    assert not stalls.inside(950, 990, st) and stalls.inside(950, 990, st, slack_ns=60)
+    assert not stalls.inside(0, 10, [])

@@ -123,7 +123,13 @@ def _check_equal_to_offline(f, off, name):
     assert ses.n == n == off.n
     np.testing.assert_array_equal(ses["seq"], np.arange(n))  # every sample, in order
     missed = np.flatnonzero(rig["answered"] == 0)
-    k = int(missed[0]) if missed.size else n
+    # a silence longer than the server's watchdog (the stand-in itself stalled) restarts
+    # the controllers by design: from there on the flights differ too
+    restart = np.flatnonzero(ses["status"].astype(int) & pk.Status.RESTARTED)
+    assert restart[0] == 0
+    ends = [n] + ([int(missed[0])] if missed.size else []) + [int(i) for i in restart[1:2]]
+    k = min(ends)
+    assert k >= min(n, 500), f"{name}: the flights part at sample {k} already"
     # up to the first missed answer the flights are one computation: the same
     # plant, noise, controller arithmetic (float64 on the wire)
     for sig in ("x_p", "x_e", "x_lambda"):
@@ -132,9 +138,12 @@ def _check_equal_to_offline(f, off, name):
     np.testing.assert_allclose(ses["Vf"][:k], off["Vf"][:k], rtol=0, atol=1e-9)
     # then each missed answer holds the previous voltages for 2 ms: a kick far below
     # the sensor noise's own effect (deviation vs the noise-free offline run, printed)
-    dev = {s: float(np.max(np.abs(rig[s] - off[s]))) for s in ("x_p", "x_e", "x_e_dot")}
-    print(f"  {name}: first missed answer at sample {k} of {n}; max deviation from the "
-          f"offline run {dev}")
+    close = int(restart[1]) if restart.size > 1 else n
+    dev = {s: float(np.max(np.abs(rig[s][:close] - off[s][:close])))
+           for s in ("x_p", "x_e", "x_e_dot")}
+    print(f"  {name}: equal to the offline run up to sample {k} of {n} (first missed "
+          f"answer {int(missed[0]) if missed.size else None}, restarts after link losses "
+          f"{restart.size - 1}); max deviation up to sample {close}: {dev}")
     assert dev["x_p"] < 2e-3 and dev["x_e"] < 2e-3, dev  # rad: 10 x the angle noise
 
 

@@ -33,6 +33,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert rigcli.main(["sim", "--loss", "1.5", "--duration", "0.1"]) == 2
     assert "probability" in capsys.readouterr().err
     assert rigcli.main(["stats", str(tmp_path / "missing.npz")]) == 2
+    foreign = tmp_path / "notes.csv"
+    foreign.write_text("not a log\n")
+    assert rigcli.main(["sim", "--duration", "0.1", "--out", str(foreign), "--force"]) == 2
+    assert "not a helilab log" in capsys.readouterr().err
+    assert foreign.read_text() == "not a log\n"
 
 
 def test_registry_builds_each_chain_with_the_last_resort():
