@@ -5,7 +5,9 @@ stamp of the measurement datagram to the answer sent) has median <= 200 us
 and p99 <= 1 ms; with the Python MPC median <= 400 us. The peer, in the same
 run: a plain receive-and-echo loop on the same kind of socket (hw.rig.net),
 fed by the same stand-in rig at 500 Hz, timed the same way. Each phase is a
-real ``heli-rig`` process pair on loopback; all ask for SCHED_FIFO (``--rt``).
+real ``heli-rig`` process pair on loopback; all ask for SCHED_FIFO (``--rt``)
+and, on a machine with two CPUs, the stand-in runs on CPU 0, the server (or
+the echo loop) on CPU 1.
 Prints each figure, the echo's and their ratio; exit 1 when a target is missed.
 
     .venv/bin/python benchmarks/bench_rig.py [SECONDS]
@@ -14,6 +16,7 @@ Prints each figure, the echo's and their ratio; exit 1 when a target is missed.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -22,15 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-from hw.rig import net
+from hw.rig import net, stalls
 from mpc.rigflight import fly, free_port, run_sim
 
 SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1] != "--echo" else 10.0
 TARGETS = {"lqri": (200.0, 1000.0), "mpc": (400.0, None)}  # us: median, p99
+PIN = (os.cpu_count() or 1) >= 2
+SIM_CPU = ["--cpu", "0"] if PIN else []
+SERVER_CPU = ["--cpu", "1"] if PIN else []
 
 
 def echo_loop(port: int, idle_s: float = 1.0) -> None:
     """Receive and send each datagram back; print the latencies (us) as JSON at the end."""
+    stalls.pin(1 if PIN else None)
     print(net.try_realtime(), file=sys.stderr, flush=True)
     sock = net.open_udp("127.0.0.1", port, timeout=0.05)
     print("serving echo", file=sys.stderr, flush=True)
@@ -56,7 +63,7 @@ def echo_phase(folder: Path) -> np.ndarray:
     while "serving" not in (line := proc.stderr.readline()):
         if not line:
             raise RuntimeError("the echo loop did not start")
-    run_sim(folder, port, SECONDS, "--rt")  # the echo is no answer: the rig holds safe
+    run_sim(folder, port, SECONDS, "--rt", *SIM_CPU)  # an echo is no answer: the rig holds
     out, _ = proc.communicate(timeout=60)
     return np.array(json.loads(out))
 
@@ -67,7 +74,8 @@ def main() -> int:
         echo = echo_phase(tmp / "echo")
         runs = {}
         for ctrl in TARGETS:
-            f = fly(tmp / ctrl, ctrl, SECONDS, sim_args=["--rt"], serve_args=["--rt"])
+            f = fly(tmp / ctrl, ctrl, SECONDS, sim_args=["--rt", *SIM_CPU],
+                    serve_args=["--rt", *SERVER_CPU])
             runs[ctrl] = (f.session["lat_us"], f.serve)
     e_med, e_p99 = np.median(echo), np.percentile(echo, 99)
     print(f"bench_rig: {SECONDS:.0f} s at 500 Hz per phase, loopback, stand-in rig as client")

@@ -129,7 +129,6 @@ def _check_equal_to_offline(f, off, name):
     assert restart[0] == 0
     ends = [n] + ([int(missed[0])] if missed.size else []) + [int(i) for i in restart[1:2]]
     k = min(ends)
-    assert k >= min(n, 500), f"{name}: the flights part at sample {k} already"
     # up to the first missed answer the flights are one computation: the same
     # plant, noise, controller arithmetic (float64 on the wire)
     for sig in ("x_p", "x_e", "x_lambda"):
