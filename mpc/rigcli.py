@@ -161,7 +161,8 @@ def _cmd_serve(a) -> int:
 
 
 def _cmd_sim(a) -> int:
-    plant = hparams.resolve(a.params)
+    a.params_given = a.params is not None
+    plant = hparams.resolve(a.params or "report_2019")
     imp = standin.Impairments(latency_s=a.latency_ms / 1e3, jitter_s=a.jitter_ms / 1e3,
                               loss=a.loss, reorder=a.reorder, answer_loss=a.answer_loss)
     cfg = standin.RigConfig(host=a.host, port=a.port, duration_s=a.duration,
@@ -178,7 +179,11 @@ def _cmd_sim(a) -> int:
         except LogFormatError:
             raise ConfigError(f"{a.out}: exists and is not a helilab log; not replacing "
                               f"it") from None
-    log = standin.run(plant, cfg)
+    if a.fmu:
+        with standin.fmu_stepper(a.fmu, plant if a.params_given else None) as (step, fp):
+            log = standin.run(fp, cfg, step)
+    else:
+        log = standin.run(plant, cfg)
     st = log.meta["link"]
     if a.out:
         hlog.save(log, a.out)
@@ -318,7 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the counters as JSON")
     s.set_defaults(func=_cmd_serve)
     m = sub.add_parser("sim", help="the stand-in rig on loopback")
-    m.add_argument("--params", default="report_2019", help="plant parameters (preset or TOML)")
+    m.add_argument("--params", help="plant parameters (preset or TOML; default report_2019, "
+                                    "or the FMU's own with --fmu)")
+    m.add_argument("--fmu", help="a helilab plant FMU (heli-fmu export) as the plant")
     m.add_argument("--host", default="127.0.0.1")
     m.add_argument("--port", type=_port, default=18500)
     m.add_argument("--duration", type=_positive, default=20.0, help="seconds of real time")

@@ -25,6 +25,7 @@ import heapq
 import select
 import socket
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -167,8 +168,24 @@ class RigStats:
         return d
 
 
-def run(plant: RigParams, cfg: RigConfig) -> Log:
+@contextmanager
+def fmu_stepper(path, params: RigParams | None = None):
+    """A helilab plant FMU (``heli-fmu export``) as the stand-in's plant.
+
+    Yields (stepper, the FMU's parameters); the FMU is closed afterwards.
+    """
+    from hw.fmuplant import FmuPlant, _FmuStepper  # fmpy only when asked for
+
+    with FmuPlant(path, params) as fmu:
+        yield _FmuStepper(fmu, path), fmu.params
+
+
+def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
     """Fly the stand-in rig against a server for ``cfg.duration_s`` seconds of real time.
+
+    ``stepper``: the plant, a :func:`hw.sim.run_loop` stepper (default: the
+    compiled RK4 plant of ``plant``; :func:`fmu_stepper` for an FMU), whose
+    sensors are read with ``plant``'s e_offset.
 
     Returns the rig-side Log at 500 Hz: true states ``x_*``, the measurement
     sent (canonical names), the voltages applied ``Vf, Vb``, ``answered``
@@ -182,7 +199,7 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
     n = int(round(cfg.duration_s / PLANT_DT))
     t_grid = np.arange(n) * PLANT_DT
     refs = cfg.references.sample(t_grid)
-    stepper = NativePlant(plant)
+    stepper = NativePlant(plant) if stepper is None else stepper
     e0 = -plant.e_offset if cfg.e0 is None else cfg.e0
     x0 = model.rest_state(plant, e_encoder=e0)
     stepper.start(x0)

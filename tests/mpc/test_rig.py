@@ -279,3 +279,22 @@ def test_kalman_filter_in_the_loop_on_the_rig_imu(tmp_path_factory, plant_toml):
     # on the bridge the filter estimates as well as offline: the encoder noise the
     # stand-in adds (2e-4 rad) may add to its error, a broken IMU path would not be close
     assert rms < 1.5 * off_rms + NOISE[0], (rms, off_rms)
+
+
+def test_stand_in_flies_a_plant_fmu(tmp_path_factory, plant_toml):
+    from hw.fmu import export_fmu
+    from hw.fmuplant import run as fmu_run
+
+    fmu = export_fmu(PLANT, tmp_path_factory.mktemp("fmu") / "heli.fmu").path
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 4.0, extra=["--fmu", str(fmu)])
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    # the same flight offline on the same FMU, the stand-in's noise replayed
+    off = fmu_run(fmu, baseline.LQRI(PLANT), sim.RunConfig(
+        duration=4.0, references=SCENARIOS["joystick"](), e0=-PLANT.e_offset),
+        params=PLANT, estimator=SensorNoise(*NOISE, seed=SEED))
+    rig = f.rig
+    missed = np.flatnonzero(rig["answered"] == 0)
+    k = int(missed[0]) if missed.size else rig.n
+    print(f"\nFMU plant: {rig.n} ticks, equal to the offline FMU run up to sample {k}")
+    np.testing.assert_allclose(rig["x_p"][:k], off["x_p"][:k], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rig["x_e"][:k], off["x_e"][:k], rtol=0, atol=1e-9)
