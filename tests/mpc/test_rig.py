@@ -196,6 +196,10 @@ def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, 
     s, r = f.serve, f.sim
     _report("lqri, 5 % loss, 1 ms jitter", f)
     assert f.serve_rc == 0 and f.sim_rc == 0
+    print(f"  injected: {r['n_dropped']} dropped, {r['n_reordered']} reordered, "
+          f"{r['n_answers_dropped']} answers dropped; server: lost {s['lost']}, stale "
+          f"{s['stale']} (reordered {s['recovered']}), gaps {s['gaps']}, MISSED flags "
+          f"{s['rig_missed']}; rig missed {r['missed']}")
     # what the stand-in injected is what the server counted
     assert s["lost"] == r["n_dropped"] > 0.03 * r["ticks"]
     assert s["recovered"] == s["stale"] == r["n_reordered"] > 0
