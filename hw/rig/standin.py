@@ -25,6 +25,7 @@ import heapq
 import select
 import socket
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -35,7 +36,7 @@ from hw.imu import Imu
 from hw.log import Log
 from hw.params import RigParams
 from hw.references import REF_NAMES, References
-from hw.rig import net
+from hw.rig import net, stalls
 from hw.rig import packet as pk
 from hw.sim import (
     MEAS_NAMES,
@@ -126,6 +127,7 @@ class RigConfig:
     e0: float | None = None
     impair: Impairments = field(default_factory=Impairments)
     realtime: bool = False
+    cpu: int | None = None
     spin_s: float = 0.0003
 
     def __post_init__(self) -> None:
@@ -149,7 +151,7 @@ class RigStats:
     applied: int = 0  # ticks with their own answer in time
     missed: int = 0  # ticks without one (held the last voltages or the safe ones)
     late: int = 0  # answers that came after their tick's period (not applied)
-    late_seqs: list = field(default_factory=list)  # the first 200 of them
+    late_seqs: list = field(default_factory=list)  # the first 1000 of them
     bad_answers: int = 0
     watchdog_events: int = 0
     watchdog_ticks: int = 0
@@ -166,8 +168,24 @@ class RigStats:
         return d
 
 
-def run(plant: RigParams, cfg: RigConfig) -> Log:
+@contextmanager
+def fmu_stepper(path, params: RigParams | None = None):
+    """A helilab plant FMU (``heli-fmu export``) as the stand-in's plant.
+
+    Yields (stepper, the FMU's parameters); the FMU is closed afterwards.
+    """
+    from hw.fmuplant import FmuPlant, _FmuStepper  # fmpy only when asked for
+
+    with FmuPlant(path, params) as fmu:
+        yield _FmuStepper(fmu, path), fmu.params
+
+
+def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
     """Fly the stand-in rig against a server for ``cfg.duration_s`` seconds of real time.
+
+    ``stepper``: the plant, a :func:`hw.sim.run_loop` stepper (default: the
+    compiled RK4 plant of ``plant``; :func:`fmu_stepper` for an FMU), whose
+    sensors are read with ``plant``'s e_offset.
 
     Returns the rig-side Log at 500 Hz: true states ``x_*``, the measurement
     sent (canonical names), the voltages applied ``Vf, Vb``, ``answered``
@@ -181,7 +199,7 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
     n = int(round(cfg.duration_s / PLANT_DT))
     t_grid = np.arange(n) * PLANT_DT
     refs = cfg.references.sample(t_grid)
-    stepper = NativePlant(plant)
+    stepper = NativePlant(plant) if stepper is None else stepper
     e0 = -plant.e_offset if cfg.e0 is None else cfg.e0
     x0 = model.rest_state(plant, e_encoder=e0)
     stepper.start(x0)
@@ -206,6 +224,7 @@ def run(plant: RigParams, cfg: RigConfig) -> Log:
     sock = net.open_udp(cfg.host, 0, timeout=None)
     sock.setblocking(False)
     dest = (cfg.host, cfg.port)
+    stalls.pin(cfg.cpu)
     if cfg.realtime:
         st.scheduler = net.try_realtime()
     pending: list[tuple[int, int, bytes]] = []  # (due ns, order, datagram)
@@ -348,7 +367,7 @@ def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt
         if seq != k:
             # the answer to an earlier tick: it came after that tick's period
             st.late += 1
-            if len(st.late_seqs) < 200:
+            if len(st.late_seqs) < 1000:
                 st.late_seqs.append(seq)
             continue
         arrival = k_ns or net.realtime_ns()
@@ -356,7 +375,7 @@ def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt
         rtt[k] = rtt_ns / 1e3
         if rtt_ns > PERIOD_NS:
             st.late += 1
-            if len(st.late_seqs) < 200:
+            if len(st.late_seqs) < 1000:
                 st.late_seqs.append(seq)
             continue
         got = (vf, vb)

@@ -18,6 +18,7 @@ import pytest
 
 from hw import params, sim
 from hw.rig import packet as pk
+from hw.rig import stalls
 from hw.rig.standin import SensorNoise
 from ident import cli as ident_cli
 from mpc import baseline, rigcli
@@ -51,14 +52,49 @@ def _flight(tmp_path_factory, plant_toml, controller, seconds, extra=(),
                serve_args=["--params", plant_toml, "--rt", *serve_args_extra], **kw)
 
 
+#: The long flights pin the stand-in and the server to CPUs of their own and run the
+#: stall probe beside the server (hw.rig.stalls), when the machine has two CPUs.
+PINNED = (os.cpu_count() or 1) >= 2
+
+
+def _timed_flight(tmp_path_factory, plant_toml, controller):
+    if PINNED:
+        return _flight(tmp_path_factory, plant_toml, controller, SECONDS, extra=["--cpu", "0"],
+                       serve_args_extra=["--cpu", "1"], probe_cpu=1)
+    return _flight(tmp_path_factory, plant_toml, controller, SECONDS, probe_cpu=None)
+
+
 @pytest.fixture(scope="module")
 def lqri_flight(tmp_path_factory, plant_toml):
-    return _flight(tmp_path_factory, plant_toml, "lqri", SECONDS)
+    return _timed_flight(tmp_path_factory, plant_toml, "lqri")
 
 
 @pytest.fixture(scope="module")
 def mpc_flight(tmp_path_factory, plant_toml):
-    return _flight(tmp_path_factory, plant_toml, "mpc", SECONDS)
+    return _timed_flight(tmp_path_factory, plant_toml, "mpc")
+
+
+def _check_late(name, f):
+    """At most 0.1 % of the answers late for a reason of the bridge's own.
+
+    A late answer whose time at the server overlaps a stall of the server's CPU
+    (the probe beside it, SCHED_FIFO as the server, was not run either) was
+    late because of the machine; those are counted and printed apart.
+    """
+    s, r = f.serve, f.sim
+    st = f.stalls or []
+    machine = {x[0] for x in s["late_samples"]
+               if stalls.inside(x[3], x[3] + int(x[1] * 1e3), st)}
+    server_own = s["late"] - len(machine)
+    rig_unexplained = r["late"] - sum(1 for q in r["late_seqs"] if q in machine)
+    stall_ms = sum(b - a for a, b in st) / 1e6
+    print(f"  {name}: late answers at the server {s['late']} of {s['answered']} "
+          f"({100 * s['late'] / s['answered']:.3f} %), {len(machine)} of them inside a stall "
+          f"of the server's CPU (the probe saw {len(st)} stalls > 1.5 ms, {stall_ms:.0f} ms "
+          f"in all), {server_own} the bridge's own ({100 * server_own / s['answered']:.3f} "
+          f"%); at the rig {r['late']} late, {rig_unexplained} not explained by a stall")
+    assert server_own <= LATE_SHARE * s["answered"]
+    assert rig_unexplained <= LATE_SHARE * r["ticks"]
 
 
 def _offline(ctrl, seconds):
@@ -78,7 +114,7 @@ def _report(name, f):
           f"{np.median(f.session['lat_us']):.0f} us, p99 "
           f"{np.percentile(f.session['lat_us'], 99):.0f} us")
     if s["late_samples"]:
-        print(f"  late answers [seq, us, cause]: {s['late_samples'][:20]}")
+        print(f"  late answers [seq, us, cause, arrival ns]: {s['late_samples'][:12]}")
 
 
 def _check_equal_to_offline(f, off, name):
@@ -87,7 +123,12 @@ def _check_equal_to_offline(f, off, name):
     assert ses.n == n == off.n
     np.testing.assert_array_equal(ses["seq"], np.arange(n))  # every sample, in order
     missed = np.flatnonzero(rig["answered"] == 0)
-    k = int(missed[0]) if missed.size else n
+    # a silence longer than the server's watchdog (the stand-in itself stalled) restarts
+    # the controllers by design: from there on the flights differ too
+    restart = np.flatnonzero(ses["status"].astype(int) & pk.Status.RESTARTED)
+    assert restart[0] == 0
+    ends = [n] + ([int(missed[0])] if missed.size else []) + [int(i) for i in restart[1:2]]
+    k = min(ends)
     # up to the first missed answer the flights are one computation: the same
     # plant, noise, controller arithmetic (float64 on the wire)
     for sig in ("x_p", "x_e", "x_lambda"):
@@ -96,9 +137,12 @@ def _check_equal_to_offline(f, off, name):
     np.testing.assert_allclose(ses["Vf"][:k], off["Vf"][:k], rtol=0, atol=1e-9)
     # then each missed answer holds the previous voltages for 2 ms: a kick far below
     # the sensor noise's own effect (deviation vs the noise-free offline run, printed)
-    dev = {s: float(np.max(np.abs(rig[s] - off[s]))) for s in ("x_p", "x_e", "x_e_dot")}
-    print(f"  {name}: first missed answer at sample {k} of {n}; max deviation from the "
-          f"offline run {dev}")
+    close = int(restart[1]) if restart.size > 1 else n
+    dev = {s: float(np.max(np.abs(rig[s][:close] - off[s][:close])))
+           for s in ("x_p", "x_e", "x_e_dot")}
+    print(f"  {name}: equal to the offline run up to sample {k} of {n} (first missed "
+          f"answer {int(missed[0]) if missed.size else None}, restarts after link losses "
+          f"{restart.size - 1}); max deviation up to sample {close}: {dev}")
     assert dev["x_p"] < 2e-3 and dev["x_e"] < 2e-3, dev  # rad: 10 x the angle noise
 
 
@@ -109,8 +153,7 @@ def test_lqri_flight_equals_offline_and_answers_on_time(lqri_flight):
     assert f.serve["levels"]["lqri"] == f.serve["answered"]  # no fallback needed
     assert f.serve["answered"] == f.sim["ticks"] == int(round(SECONDS / 0.002))
     _check_equal_to_offline(f, _offline(baseline.LQRI(PLANT), SECONDS), "lqri")
-    assert f.serve["late"] <= LATE_SHARE * f.serve["answered"]
-    assert f.sim["late"] <= LATE_SHARE * f.sim["ticks"]
+    _check_late("lqri", f)
 
 
 def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
@@ -121,8 +164,7 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
     fallbacks = f.serve["answered"] - f.serve["levels"]["mpc"]
     assert fallbacks == 0, f.serve["levels"]
     _check_equal_to_offline(f, _offline(MpcController(PLANT, MpcConfig()), SECONDS), "mpc")
-    assert f.serve["late"] <= LATE_SHARE * f.serve["answered"]
-    assert f.sim["late"] <= LATE_SHARE * f.sim["ticks"]
+    _check_late("mpc", f)
 
 
 def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
@@ -154,6 +196,10 @@ def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, 
     s, r = f.serve, f.sim
     _report("lqri, 5 % loss, 1 ms jitter", f)
     assert f.serve_rc == 0 and f.sim_rc == 0
+    print(f"  injected: {r['n_dropped']} dropped, {r['n_reordered']} reordered, "
+          f"{r['n_answers_dropped']} answers dropped; server: lost {s['lost']}, stale "
+          f"{s['stale']} (reordered {s['recovered']}), gaps {s['gaps']}, MISSED flags "
+          f"{s['rig_missed']}; rig missed {r['missed']}")
     # what the stand-in injected is what the server counted
     assert s["lost"] == r["n_dropped"] > 0.03 * r["ticks"]
     assert s["recovered"] == s["stale"] == r["n_reordered"] > 0
@@ -237,3 +283,22 @@ def test_kalman_filter_in_the_loop_on_the_rig_imu(tmp_path_factory, plant_toml):
     # on the bridge the filter estimates as well as offline: the encoder noise the
     # stand-in adds (2e-4 rad) may add to its error, a broken IMU path would not be close
     assert rms < 1.5 * off_rms + NOISE[0], (rms, off_rms)
+
+
+def test_stand_in_flies_a_plant_fmu(tmp_path_factory, plant_toml):
+    from hw.fmu import export_fmu
+    from hw.fmuplant import run as fmu_run
+
+    fmu = export_fmu(PLANT, tmp_path_factory.mktemp("fmu") / "heli.fmu").path
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 4.0, extra=["--fmu", str(fmu)])
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    # the same flight offline on the same FMU, the stand-in's noise replayed
+    off = fmu_run(fmu, baseline.LQRI(PLANT), sim.RunConfig(
+        duration=4.0, references=SCENARIOS["joystick"](), e0=-PLANT.e_offset),
+        params=PLANT, estimator=SensorNoise(*NOISE, seed=SEED))
+    rig = f.rig
+    missed = np.flatnonzero(rig["answered"] == 0)
+    k = int(missed[0]) if missed.size else rig.n
+    print(f"\nFMU plant: {rig.n} ticks, equal to the offline FMU run up to sample {k}")
+    np.testing.assert_allclose(rig["x_p"][:k], off["x_p"][:k], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rig["x_e"][:k], off["x_e"][:k], rtol=0, atol=1e-9)
