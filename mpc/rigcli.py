@@ -23,16 +23,16 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from hw import cli
 from hw import log as hlog
 from hw import params as hparams
 from hw import references as R
-from hw.errors import ConfigError, HelilabError, LogFormatError
+from hw.errors import ConfigError, LogFormatError
 from hw.rig import net, server, standin
 from mpc import baseline
 from mpc.controller import MpcController, Source
@@ -151,8 +151,8 @@ def _cmd_serve(a) -> int:
           file=sys.stderr, flush=True)
     st = srv.serve()
     summ = st.summary() | {"scheduler": srv.sched}
-    if a.json:
-        print(json.dumps(summ, indent=2))
+    if a.json or a.json_out:
+        cli.emit_json(a, summ)
     else:
         print(f"heli-rig: stopped ({st.stop_reason}) after {st.answered} answers; "
               f"late {st.late}, lost {summ['lost']}, stale {st.stale}, rejected "
@@ -187,8 +187,8 @@ def _cmd_sim(a) -> int:
     st = log.meta["link"]
     if a.out:
         hlog.save(log, a.out)
-    if a.json:
-        print(json.dumps(st, indent=2))
+    if a.json or a.json_out:
+        cli.emit_json(a, st)
     else:
         print(f"heli-rig: stand-in rig {st['ticks']} ticks: answered {st['applied']}, missed "
               f"{st['missed']} (late {st['late']}), dropped {st['n_dropped']}, reordered "
@@ -225,8 +225,8 @@ def _cmd_stats(a) -> int:
     if "lat_us" not in log:
         raise LogFormatError(f"{a.session}: not a heli-rig session log (no 'lat_us' column)")
     s = session_stats(log)
-    if a.json:
-        print(json.dumps(s, indent=2))
+    if a.json or a.json_out:
+        cli.emit_json(a, s)
     else:
         _print_stats(a.session, s)
     if not s["complete"]:
@@ -320,7 +320,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--block-rows", type=int, default=500, help="log rows per block")
     s.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     s.add_argument("--cpu", type=int, help="pin the server to this CPU")
-    s.add_argument("--json", action="store_true", help="print the counters as JSON")
     s.set_defaults(func=_cmd_serve)
     m = sub.add_parser("sim", help="the stand-in rig on loopback")
     m.add_argument("--params", help="plant parameters (preset or TOML; default report_2019, "
@@ -346,29 +345,15 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--force", action="store_true", help="replace --out")
     m.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     m.add_argument("--cpu", type=int, help="pin the stand-in to this CPU")
-    m.add_argument("--json", action="store_true")
     m.set_defaults(func=_cmd_sim)
     t = sub.add_parser("stats", help="timing and fault counters of a session log")
     t.add_argument("session")
-    t.add_argument("--json", action="store_true")
     t.set_defaults(func=_cmd_stats)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-    try:
-        return a.func(a)
-    except (ConfigError, LogFormatError) as exc:
-        _err(str(exc))
-        return 2
-    except HelilabError as exc:
-        _err(str(exc))
-        return 1
+    return cli.main("heli-rig", build_parser(), lambda a: a.func(a), argv)
 
 
 if __name__ == "__main__":
