@@ -2,7 +2,8 @@
 
 Public API: :func:`fit` (logs -> :class:`FitResult`), :class:`FitConfig`,
 :func:`select_structure`, :func:`validate`, :func:`demo_fit` (the built-in
-synthetic demo) and the ``heli-ident`` command (:mod:`ident.cli`).
+synthetic demo) and the ``heli-ident`` command (:mod:`ident.cli`); per-session, per-band
+and cross-session scores in :mod:`ident.validation`, experiment design in :mod:`ident.design`.
 Importing does no work; the native simulators compile on first use.
 """
 

@@ -3,7 +3,8 @@
 Modules: ``baseline`` (PD, LQR, LQR with integral action, eq. 8-20),
 ``design`` / ``qp`` / ``controller`` (the condensed, move-blocked MPC),
 ``travel`` (travel tracking), ``scenarios`` / ``metrics`` / ``compare`` /
-``report`` (``heli-compare``), ``simcli`` (``heli-sim``).
+``report`` (``heli-compare``), ``simcli`` (``heli-sim``), ``replay`` (a logged LQR / LQR+I
+run flown again on a model, ``heli-sim replay``).
 Names below are imported on first use, so importing the package is free.
 """
 
