@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hw import params as hwp
-from hw.errors import ConfigError, SolverError
+from hw.errors import ConfigError
 from ident import experiment as xp
 from ident import validation
 
@@ -102,24 +102,24 @@ def run(a, read, as_json) -> int:
         cfg = problem.FitConfig(max_iter=a.max_iter,
                                 progress=lambda s: print(s, file=sys.stderr, flush=True),
                                 travel_rate_max=a.max_travel_rate)
-        try:
-            cv = validation.loso(groups, a.rig, cfg, structure=a.structure, **band_kw)
-        except SolverError as exc:
-            print(f"heli-ident: error: a cross-validation fit failed: {exc}", file=sys.stderr)
-            return 1
+        cv = validation.loso(groups, a.rig, cfg, structure=a.structure, **band_kw)
         if a.json:
             print(as_json(cv.as_dict()))
         else:
             for f in cv.folds:
+                if f.error:
+                    print(f"held out {f.held_out}: the fit on {', '.join(f.train)} failed: "
+                          f"{f.error}")
+                    continue
                 print(f"held out {f.held_out} (fitted on {', '.join(f.train)}"
                       f"{'' if f.converged else ', NOT converged'}):")
                 print_scores(f.validation)
             print(f"leave-one-session-out, all held-out windows: 0.5 s change "
                   f"{_tri(cv.pooled_change)} % (p/e/lambda)")
-        unconverged = [f.held_out for f in cv.folds if not f.converged]
-        if unconverged:
-            print(f"heli-ident: the fits holding out {unconverged} did not converge: "
-                  f"their scores are not to be trusted", file=sys.stderr)
+        if not cv.trusted:
+            bad = [f.held_out for f in cv.folds if f.error or not f.converged]
+            print(f"heli-ident: the fits holding out {bad} failed or did not converge: "
+                  f"the cross-validation is not to be trusted", file=sys.stderr)
             return 1
         return 0
     params = hwp.resolve(a.params)

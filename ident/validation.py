@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hw.errors import ConfigError
+from hw.errors import ConfigError, SolverError
 from hw.params import RigParams
 from ident import experiment as xp
 from ident import metrics
@@ -151,18 +151,23 @@ def score(params: RigParams, sessions: dict[str, list[xp.Experiment]], **band_kw
 
 @dataclass(frozen=True)
 class Fold:
-    """One fold of :func:`loso`: the session held out, and the fit's scores on it."""
+    """One fold of :func:`loso`: the session held out, and the fit's scores on it.
+
+    ``error`` is the fit's failure (then params and validation are None).
+    """
 
     held_out: str
     train: tuple[str, ...]
-    params: RigParams
-    validation: Validation
+    params: RigParams | None
+    validation: Validation | None
     converged: bool
+    error: str = ""
 
     def as_dict(self) -> dict:
         return {"held_out": self.held_out, "train": list(self.train),
-                "converged": self.converged, "params": self.params.as_dict(),
-                "scores": self.validation.as_dict()}
+                "converged": self.converged, "error": self.error or None,
+                "params": self.params.as_dict() if self.params else None,
+                "scores": self.validation.as_dict() if self.validation else None}
 
 
 @dataclass(frozen=True)
@@ -171,6 +176,11 @@ class CrossValidation:
 
     folds: tuple[Fold, ...]
     pooled_change: np.ndarray = field(repr=False)  # (3,) change fit % over all held-out windows
+
+    @property
+    def trusted(self) -> bool:
+        """Every fold's fit converged (otherwise the scores say little)."""
+        return all(f.converged and not f.error for f in self.folds)
 
     def as_dict(self) -> dict:
         return {"folds": [f.as_dict() for f in self.folds],
@@ -186,8 +196,11 @@ def loso(sessions: dict[str, list[xp.Experiment]], rig, cfg=None, *,
     session's experiments with ``cfg`` (:class:`ident.problem.FitConfig`) and
     ``structure``, then score the fit on the session left out (:func:`score`).
     ``fit_fn(train_exps) -> FitResult`` replaces the fit (e.g. a multi-session
-    fit with per-session offsets). Needs at least two sessions.
+    fit with per-session offsets). Needs at least two sessions. A fold whose
+    fit fails (SolverError) is kept with its error and left out of the pooled
+    score (NaN when every fold failed).
     """
+
     if len(sessions) < 2:
         raise ConfigError(f"leave-one-session-out needs at least two sessions, got "
                           f"{len(sessions)}")
@@ -200,11 +213,17 @@ def loso(sessions: dict[str, list[xp.Experiment]], rig, cfg=None, *,
     folds, parts = [], []
     for held in sessions:
         train = [ex for name, exps in sessions.items() if name != held for ex in exps]
-        res = fit_fn(train)
+        names = tuple(n for n in sessions if n != held)
+        try:
+            res = fit_fn(train)
+        except SolverError as exc:
+            folds.append(Fold(held, names, None, None, False, str(exc)))
+            continue
         val = score(res.params, {held: sessions[held]}, **band_kw)
-        folds.append(Fold(held, tuple(n for n in sessions if n != held), res.params, val,
-                          bool(res.solution.converged)))
+        folds.append(Fold(held, names, res.params, val, bool(res.solution.converged)))
         parts += [metrics.ahead(res.params, ex) for ex in sessions[held]]
+    if not parts:
+        return CrossValidation(tuple(folds), np.full(3, np.nan))
     y0 = np.vstack([p[0] for p in parts])
     y1 = np.vstack([p[1] for p in parts])
     yh = np.vstack([p[2] for p in parts])

@@ -9,7 +9,7 @@ import pytest
 
 from hw import log as hwlog
 from hw import params
-from hw.errors import ConfigError
+from hw.errors import ConfigError, SolverError
 from ident import cli, metrics, problem, synthetic, validation
 from ident import experiment as xp
 
@@ -67,6 +67,17 @@ def test_band_edges_are_checked(sessions):
         validation.loso({"one": sessions["day1"]}, "heli_3_10")
 
 
+def test_a_failed_fold_is_reported_not_hidden(sessions):
+    def diverges(train):
+        raise SolverError("the fit ran to unphysical parameters", "unphysical")
+
+    cv = validation.loso(sessions, "heli_3_10", fit_fn=diverges)
+    assert not cv.trusted
+    assert [f.error for f in cv.folds] == ["the fit ran to unphysical parameters"] * 3
+    assert np.all(np.isnan(cv.pooled_change))
+    assert cv.as_dict()["folds"][0]["scores"] is None
+
+
 @pytest.mark.slow
 def test_leave_one_session_out_recovers_the_rig_on_each_held_out_day(sessions):
     truth = synthetic.synthetic_rig()
@@ -84,6 +95,7 @@ def test_leave_one_session_out_recovers_the_rig_on_each_held_out_day(sessions):
         got = f.validation.overall.ahead_change
         assert np.all(got[:2] > ref[:2] - 3.0)
     assert np.all(cv.pooled_change[:2] > 80.0)
+    assert cv.trusted
 
 
 def test_cli_validate_groups_print_sessions_and_bands(tmp_path, capsys):
