@@ -119,3 +119,24 @@ def test_cli_validate_groups_print_sessions_and_bands(tmp_path, capsys):
     assert "elevation [0, 0.1) rad" in text and "session logs" in text
     assert cli.main(["validate", "--params", str(toml), "--group", "native"]) == 2
     assert "expected a layout and at least one log" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_loso_fits_each_fold(tmp_path, capsys):
+    truth = synthetic.synthetic_rig()
+    paths = []
+    for s in (6, 7):
+        p = tmp_path / f"syn{s}.npz"
+        hwlog.save(synthetic.make_log(truth, duration=10.0, seed=s), p)
+        paths.append(str(p))
+    rc = cli.main(["validate", "--loso", "--structure", "lag+pendulum+coulomb", "--group",
+                   "a=native", paths[0], "--group", "b=native", paths[1], "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [f["held_out"] for f in out["folds"]] == ["a", "b"]
+    for f in out["folds"]:
+        assert f["converged"] and f["error"] is None
+        # the true structure fitted on the other day predicts this one (1 mrad noise)
+        assert f["scores"]["overall"]["ahead_change"]["e"] > 85.0
+    assert cli.main(["validate", "--loso", "--group", "a=native", paths[0]]) == 2
+    assert "at least two sessions" in capsys.readouterr().err
