@@ -130,15 +130,13 @@ def write_plan(result: dz.Design, params, out: str | os.PathLike) -> Path:
 
 
 def _plot(result: dz.Design, params, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from hw.files import save_figure
 
     lg, st = result.best.log, result.start.log
-    fig, ax = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    fig = Figure(figsize=(10, 9))
+    ax = fig.subplots(4, 1, sharex=True)
     ax[0].plot(lg.t, lg["p_ref"], "k--", lw=0.8, label="p_ref")
     ax[0].plot(lg.t, lg["x_p"], lw=0.9, label="p (predicted)")
     ax[0].set_ylabel("pitch [rad]")
@@ -159,7 +157,6 @@ def _plot(result: dz.Design, params, path: Path) -> None:
                     f"({result.start.value:.4g} -> {result.best.value:.4g})")
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
-    plt.close(fig)
 
 
 def run(a) -> int:

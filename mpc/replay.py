@@ -322,17 +322,15 @@ def plant_for(spec: str, log: Log) -> RigParams:
 
 def plot(log: Log, res: ReplayResult, path) -> None:
     """Logged against replayed pitch, elevation, travel rate and commands (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from hw.files import save_figure
 
     sim, n = res.sim, res.n
     rows = (("p", "pitch [rad]"), ("e", "elevation (encoder) [rad]"),
             ("lambda_dot", "travel rate [rad/s]"), ("Vs", "Vs [V]"), ("Vd", "Vd [V]"))
-    fig, axes = plt.subplots(len(rows), 1, figsize=(10, 11), sharex=True)
+    fig = Figure(figsize=(10, 11))
+    axes = fig.subplots(len(rows), 1, sharex=True)
     for ax, (s, label) in zip(axes, rows, strict=True):
         ax.plot(log.t[:n] - log.t[0], log[s][:n], "k", lw=0.8, label="logged")
         ax.plot(sim.t[:n], sim[s][:n], "tab:blue", lw=0.8,
@@ -344,7 +342,6 @@ def plot(log: Log, res: ReplayResult, path) -> None:
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
-    plt.close(fig)
 
 
 def replay_log(log: Log, plant: str | RigParams, *, kind: str | None = None, Q=None, R=None,
