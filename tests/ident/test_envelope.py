@@ -6,6 +6,7 @@ figures are in ``test_realdata.py``.
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ import scipy.io
 from hw import log as hwlog
 from hw import params
 from hw.errors import ConfigError, LogFormatError
-from ident import cli, dataset, fitting, prior, problem, synthetic
+from ident import cli, dataset, fitting, metrics, prior, problem, report, synthetic
 
 #: A structure with no lag, pendulum or friction terms: quick, and the truth below matches it.
 TRUTH = synthetic.synthetic_rig(friction=False).with_(tau_m=0.0, k_pitch=0.0)
@@ -33,8 +34,8 @@ def two_sessions():
 
 
 @pytest.mark.slow
-def test_each_session_gets_its_own_offset(two_sessions):
-    cfg = problem.FitConfig(session_offsets=True, hover=False)
+def test_each_session_gets_its_own_offset(two_sessions, tmp_path):
+    cfg = problem.FitConfig(session_offsets=True)
     res = fitting.fit(two_sessions, "heli_3_10", cfg, structure="report")
     st = res.stats.by_name()
     offs = res.solution.session_offsets
@@ -48,6 +49,14 @@ def test_each_session_gets_its_own_offset(two_sessions):
     assert fitting.session_params(res.solution, fitting.experiments(two_sessions)[1]).e_offset \
         == offs["tue"]
     assert res.toml_tables()["session_e_offset"] == {'"mon"': offs["mon"], '"tue"': offs["tue"]}
+    # the report holds the hover map and stats.json the sessions and the per-band hover check
+    rep = report.write_report(res, fitting.experiments(two_sessions), tmp_path / "rep")
+    assert (rep / "hover_map.png").stat().st_size > 10_000  # a drawn figure, not an empty file
+    summary = json.loads((rep / "stats.json").read_text())
+    assert summary["sessions"]["e_offset"] == offs
+    bands = summary["hover"]["bands"]
+    assert bands and all(b["n_windows"] >= metrics.HOVER_BAND_MIN for b in bands)
+    assert sum(b["n_windows"] for b in bands) <= summary["hover"]["n_windows"]
 
 
 @pytest.mark.slow

@@ -1,14 +1,19 @@
-"""Real rig logs: fit on half of a family's logs, validate on the other half.
+"""Real rig logs: one model for the envelope, scored on sessions and logs it has not seen.
 
-The issue's bar (held-out 0.5 s-ahead change fit >= 55 % pitch and >= 75 %
-elevation on KSteinsland Part 1) is kept as its own test; the properties that
-hold are asserted hard. KSteinsland: the fit beats the report's Table 1 on
-held-out logs, the implied hover voltage is within 10 % of the logs'
-quasi-static hover Vs, and no parameter ends at a bound. Pederhly (PD pitch
-steps with no travel loop: the rig spins up to 1.7 rad/s, and the elevation
-hardly answers the sum voltage): fitted where the arm turns slower than
-1 rad/s, it beats Table 1 on held-out logs, and the statistics flag the
-elevation parameters the logs cannot pin.
+KSteinsland (heli 3-10): the MAP fit (the documented prior of
+:mod:`ident.prior`, each session its own e_offset, the accelerometer's
+offset reference) of ``lag+pendulum+spring+quad`` on
+
+* part 1 and every other log of the 17 Oct 2020 session, scored on the
+  other half of that session (pitch >= 65 %, elevation >= 80 %, no
+  elevation band below 50 %, hover Vs within 5 % in every band);
+* part 1 alone, scored on all 46 logs of 17 Oct (elevation >= 70 %).
+
+Pederhly (heli 1-2, PD pitch steps, no travel loop): leave-one-log-out.
+
+To keep the cost of these tests within minutes, the fits use shooting
+segments of 2 s every STRIDE_S seconds (part of the data) and the scores use
+every log in full; the figures in the comments were measured this way.
 """
 
 from __future__ import annotations
@@ -20,102 +25,211 @@ import pytest
 
 from hw import logio, params
 from ident import experiment as xp
-from ident import fitting, metrics, problem
+from ident import fitting, metrics, prior, problem
+from tests.conftest import layout_for, real_data_root
 
 pytestmark = [pytest.mark.realdata, pytest.mark.slow]
 
-STRUCTURE = {"ksteinsland": "lag+pendulum+spring+quad", "pederhly": "lag+pendulum"}
-TRAVEL_RATE_MAX = {"pederhly": 1.0}
+STRUCTURE = "lag+pendulum+spring+quad"
+#: Spacing of the shooting segments of the test fits, s (2 s segments): a quarter of the data.
+STRIDE_S = 8.0
+OCT = "2020-10-17"
+#: Elevation bands of the held-out score (encoder angle, rad) and the windows a band needs.
+BAND = 0.1
+BAND_MIN_WINDOWS = 40
 
 
-def _family(root, family: str):
+def _root():
+    root = real_data_root()
+    if not (root / "manifest.json").exists():
+        pytest.skip(f"real rig logs not present at {root}")
+    return root
+
+
+def _exps(root, pred, session, rate_max=None):
     manifest = json.loads((root / "manifest.json").read_text())
-    if family == "ksteinsland":
-        files = sorted(m["file"] for m in manifest if "1_monovariable" in m["file"])
-        layout, rig = "ksteinsland_part1", "heli_3_10"
-        imu = [logio.read_log(root / m["file"], "ksteinsland_task3_kalman")
-               for m in manifest if "kalman_filter/task_3" in m["file"]]
-        offs = [xp.imu_offset(lg) for lg in imu]
-        # the same group's IMU logs: the accelerometer pins the elevation offset
-        offset_ref = (float(np.mean([o[0] for o in offs])), 0.02)
-    else:
-        files = sorted(m["file"] for m in manifest if m["file"].startswith("Pederhly"))
-        layout, rig, offset_ref = "pederhly_lab1", "heli_1_2", None
-    rate_max = TRAVEL_RATE_MAX.get(family)
-    exps = [xp.from_log(logio.read_log(root / f, layout), name=f, travel_rate_max=rate_max)
-            for f in files]
-    return exps[0::2], exps[1::2], rig, offset_ref
+    out = []
+    for f in sorted(m["file"] for m in manifest if pred(m["file"])):
+        ex = xp.from_log(logio.read_log(root / f, layout_for(f)), name=f,
+                         travel_rate_max=rate_max)
+        ex.meta["session"] = session
+        out.append(ex)
+    return out
 
 
-def _fit(root, family):
-    train, test, rig, offset_ref = _family(root, family)
-    # Pederhly: the elevation hardly moves, so J_e is weakly pinned, and with the turning
-    # arm's centrifugal torque (proportional to J_e) the fit would raise J_e to explain the
-    # spun-up rig; its fit leaves the rotation out along with the fast-turning samples
-    cfg = problem.FitConfig(offset_ref=offset_ref, max_iter=40,
-                            arm_rotation=family != "pederhly")
-    res = fitting.fit(train, rig, cfg, structure=STRUCTURE[family])
-    return res, test, rig
+def _imu_ref(root):
+    manifest = json.loads((root / "manifest.json").read_text())
+    offs = [xp.imu_offset(logio.read_log(root / m["file"], layout_for(m["file"])))
+            for m in manifest if "kalman_filter/task_3" in m["file"]]
+    vals = np.array([o[0] for o in offs])
+    # the three logs' spread is the reference's uncertainty (each log's own sd is smaller)
+    return float(vals.mean()), float(max(vals.std(ddof=1), max(o[1] for o in offs)))
 
 
 @pytest.fixture(scope="module")
-def ksteinsland(request):
-    from tests.conftest import real_data_root
+def ks():
+    root = _root()
+    p1 = _exps(root, lambda f: "1_monovariable" in f, "part1")
+    oct_ = _exps(root, lambda f: "2_multivariable" in f, OCT)
+    return p1, oct_, _imu_ref(root)
 
-    root = real_data_root()
-    if not (root / "manifest.json").exists():
-        pytest.skip(f"real rig logs not present at {root}")
-    return _fit(root, "ksteinsland")
+
+def _fit(train, imu, rig="heli_3_10", **kw):
+    base = params.preset(rig)
+    cfg = problem.FitConfig(prior=prior.default_prior(base), offset_ref=imu,
+                            session_offsets=True, segment_stride_s=STRIDE_S, max_iter=40, **kw)
+    return fitting.fit(train, base, cfg, structure=STRUCTURE)
 
 
 @pytest.fixture(scope="module")
-def pederhly(request):
-    from tests.conftest import real_data_root
-
-    root = real_data_root()
-    if not (root / "manifest.json").exists():
-        pytest.skip(f"real rig logs not present at {root}")
-    return _fit(root, "pederhly")
+def ks_two_sessions(ks):
+    p1, oct_, imu = ks
+    res = _fit(p1 + oct_[0::2], imu)
+    return res, oct_[1::2], p1 + oct_[0::2]
 
 
-@pytest.mark.parametrize("family", ["ksteinsland", "pederhly"])
-def test_held_out_fit_beats_table_1(family, request):
-    res, test, _ = request.getfixturevalue(family)
-    mine = metrics.pooled_fit(res.params, test)
-    table1 = metrics.pooled_fit(params.preset("report_2019"), test)
-    # the fitted model predicts the held-out logs better than Table 1, on pitch and elevation
-    # (fit % points; measured: KSteinsland +39 / +30, Pederhly +9 / +7)
-    assert mine.ahead_change[0] > table1.ahead_change[0] + 5.0
-    assert mine.ahead_change[1] > table1.ahead_change[1] + 5.0
+@pytest.fixture(scope="module")
+def ks_part1(ks):
+    p1, oct_, imu = ks
+    return _fit(p1, imu), oct_, p1
 
 
-def test_ksteinsland_parameters_are_physical(ksteinsland):
-    res, test, _ = ksteinsland
-    hover = metrics.hover_check(res.params, test)
-    assert hover["n_windows"] > 0
-    assert abs(hover["rel_error"]) <= 0.10  # the issue's bar: hover Vs within 10 %
-    assert not [p.name for p in res.stats.params if p.at_bound]
+def _band_scores(par, exps):
+    """0.5 s-ahead change fit of elevation per elevation band of the window start, {band: %}."""
+    parts = [metrics.ahead(par, ex) for ex in exps]
+    y0, y1, yh = (np.vstack([p[i] for p in parts]) for i in range(3))
+    k = np.floor(y0[:, 1] / BAND).astype(int)
+    out = {}
+    for b in np.unique(k):
+        m = k == b
+        if m.sum() >= BAND_MIN_WINDOWS:
+            out[round(b * BAND, 2)] = float(metrics.nrmse_fit(y1[m, 1:2] - y0[m, 1:2],
+                                                              yh[m, 1:2] - y0[m, 1:2])[0])
+    return out
 
 
-def test_pederhly_weak_elevation_is_flagged(pederhly):
-    # the logs hardly move the elevation on purpose: the fit must say so, not hide it
-    res, test, _ = pederhly
-    st = res.stats.by_name()
-    flagged = {p.name for p in res.stats.params if p.at_bound}
-    flagged |= {k for w in res.stats.weak_directions for k, v in w["direction"].items()
-                if abs(v) > 0.3}
-    flagged |= {k for k in st if any(w.startswith(f"{k} and ") or f" and {k} " in w
-                                     for w in res.stats.warnings)}
-    assert flagged & {"J_e", "d_e", "e_offset"}, res.stats.warnings
+def _physical(res, train, rig="heli_3_10"):
+    """Every parameter inside its physical range (the issue's list), as a list of violations.
 
-
-def test_ksteinsland_meets_the_issue_bar(ksteinsland):
-    # held-out 0.5 s-ahead change fit: >= 55 % pitch, >= 75 % elevation (measured 57.2 / 77.7)
-    res, test, _ = ksteinsland
-    fit = metrics.pooled_fit(res.params, test)
-    assert fit.ahead_change[0] >= 55.0, fit.as_dict()
-    assert fit.ahead_change[1] >= 75.0, fit.as_dict()
-    # the thrust curve is the rotor's: Kf2 carries most of the thrust at hover
+    The true elevation at rest (the rest reading plus the session's offset) must lie within
+    0.3 rad of the rest elevation the lab's accelerometer and the lab report measure.
+    """
     p = res.params
-    v = p.Vs0 / 2
-    assert p.Kf2 * v * v > p.Kf * v
+    base = params.preset(rig)
+    jp, je, jl = params.point_mass_inertias(base.l_c, base.l_h, base.l_p, base.m_p, base.m_c)
+    bad = [f"{k} = {getattr(p, k):.3g} outside 0.5-2x point mass {v:.3g}"
+           for k, v in (("J_p", jp), ("J_e", je), ("J_lambda", jl))
+           if not 0.5 * v <= getattr(p, k) <= 2.0 * v]
+    if p.J_lambda - p.k_cf * p.J_e < prior.TRAVEL_MARGIN * jp * 0.99:
+        bad.append("travel inertia J_lambda - k_cf J_e below its margin")
+    for name, off in res.solution.session_offsets.items():
+        rest = [ex.meta["e_rest"] for ex in train
+                if ex.meta["session"] == name and np.isfinite(ex.meta["e_rest"])]
+        true_rest = float(np.mean(rest)) + off
+        if abs(true_rest - prior.REST_ELEVATION[0]) > 0.3:
+            bad.append(f"session {name}: true rest elevation {true_rest:.3f} rad")
+    if abs(p.k_elev) > 1.5:  # centre of mass > 4.5 cm off the arm line
+        bad.append(f"k_elev = {p.k_elev:.3g} N m")
+    bad += [f"{q.name} at its {q.at_bound} bound" for q in res.stats.params if q.at_bound]
+    return bad
+
+
+def test_two_sessions_held_out_half(ks_two_sessions):
+    res, test, _ = ks_two_sessions
+    par = res.params.with_(e_offset=res.solution.session_offsets[OCT])
+    fit = metrics.pooled_fit(par, test)
+    # the issue's bar on the held-out half of 17 Oct: pitch >= 65 %, elevation >= 80 %
+    assert fit.ahead_change[0] >= 65.0, fit.as_dict()
+    assert fit.ahead_change[1] >= 80.0, fit.as_dict()
+    bands = _band_scores(par, test)
+    assert len(bands) >= 3, bands  # the session spans the envelope: several bands scored
+    assert min(bands.values()) >= 50.0, bands  # ... and none is left behind
+
+
+def test_two_sessions_hover_map_every_band(ks_two_sessions, ks):
+    res, test, _ = ks_two_sessions
+    p1 = ks[0]
+    for exps in (test, p1):
+        h = metrics.hover_check(res.params, exps, offsets=res.solution.session_offsets)
+        assert len(h["bands"]) >= 2, h
+        worst = max(abs(b["rel_error"]) for b in h["bands"])
+        assert worst <= 0.05, h["bands"]  # the issue's bar: within 5 % in every band
+
+
+def test_two_sessions_parameters_are_physical(ks_two_sessions):
+    res, _, train = ks_two_sessions
+    assert not _physical(res, train), _physical(res, train)
+    # the prior is reported beside the data: every free parameter has its shares
+    for q in res.stats.params:
+        assert sum(q.share.values()) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_offset_reference_pins_the_offset(ks_part1, ks):
+    res, _, _ = ks_part1
+    imu, imu_sd = ks[2]
+    est = res.stats.by_name()["e_offset"]
+    # the fitted offset agrees with the accelerometer's within the combined 95 % interval
+    assert abs(est.value - imu) <= 1.96 * np.hypot(est.std_err, imu_sd), (est, imu, imu_sd)
+
+
+def test_part1_alone_predicts_the_other_session(ks_part1):
+    res, oct_, train = ks_part1
+    fit = metrics.pooled_fit(res.params, oct_)
+    # the issue's bar: trained on part 1 alone, elevation >= 70 % on all 46 logs of 17 Oct
+    assert fit.ahead_change[1] >= 70.0, fit.as_dict()
+    assert not _physical(res, train), _physical(res, train)
+
+
+PED_STRUCTURE = "lag+pendulum"
+
+
+@pytest.fixture(scope="module")
+def pederhly():
+    """The all-log MAP fit and its leave-one-log-out folds (each started from it).
+
+    PD pitch steps without travel control: the rig spins up, so samples where the arm
+    turns faster than 1 rad/s are left out, and the fit drops the arm's rotation terms
+    (``--arm-rotation off``), as the README's command does.
+    """
+    root = _root()
+    exps = _exps(root, lambda f: f.startswith("Pederhly"), "lab1", rate_max=1.0)
+    base = params.preset("heli_1_2")
+    cfg = problem.FitConfig(prior=prior.default_prior(base), arm_rotation=False,
+                            segment_stride_s=4.0, max_iter=40)
+    full = fitting.fit(exps, base, cfg, structure=PED_STRUCTURE)
+    free = tuple(k for k in full.solution.free)
+    fold_cfg = problem.FitConfig(free=free, prior=cfg.prior, arm_rotation=False,
+                                 segment_stride_s=4.0, max_iter=15, warm_segments=(),
+                                 reweight=1, start={k: getattr(full.params, k) for k in free})
+    folds = []
+    for i in range(len(exps)):
+        res = fitting.fit(exps[:i] + exps[i + 1:], full.params, fold_cfg, prune=False)
+        folds.append((res, exps[i]))
+    return full, folds, exps
+
+
+def test_pederhly_leave_one_log_out(pederhly):
+    _, folds, _ = pederhly
+    parts = [metrics.ahead(res.params, ex) for res, ex in folds]
+    y0, y1, yh = (np.vstack([p[i] for p in parts]) for i in range(3))
+    change = metrics.nrmse_fit(y1 - y0, yh - y0)
+    # the issue's bar: leave-one-log-out 0.5 s-ahead elevation change fit >= 60 %
+    assert change[1] >= 60.0, change
+
+
+def test_pederhly_inertias_are_physical(pederhly):
+    full, folds, _ = pederhly
+    base = params.preset("heli_1_2")
+    pm = params.point_mass_inertias(base.l_c, base.l_h, base.l_p, base.m_p, base.m_c)
+    for res in [full] + [r for r, _ in folds]:
+        for k, v in zip(("J_p", "J_e", "J_lambda"), pm, strict=True):
+            assert 0.5 * v <= getattr(res.params, k) <= 2.0 * v, (k, getattr(res.params, k), v)
+
+
+def test_pederhly_offset_near_the_rest_reading(pederhly):
+    full, folds, exps = pederhly
+    rest = float(np.mean([ex.meta["e_rest"] for ex in exps]))
+    for res in [full] + [r for r, _ in folds]:
+        # the true rest elevation (reading + offset) within 0.3 rad of the measured one
+        assert abs(rest + res.params.e_offset - prior.REST_ELEVATION[0]) <= 0.3, \
+            res.params.e_offset
