@@ -61,9 +61,9 @@ def _imu_ref(root):
     manifest = json.loads((root / "manifest.json").read_text())
     offs = [xp.imu_offset(logio.read_log(root / m["file"], layout_for(m["file"])))
             for m in manifest if "kalman_filter/task_3" in m["file"]]
-    vals = np.array([o[0] for o in offs])
-    # the three logs' spread is the reference's uncertainty (each log's own sd is smaller)
-    return float(vals.mean()), float(max(vals.std(ddof=1), max(o[1] for o in offs)))
+    # the CLI's default --offset-sigma: the IMU logs rest on the table of another day, so the
+    # reference is good to ~0.02 rad, far beyond each log's own sd (~0.004 rad)
+    return float(np.mean([o[0] for o in offs])), 0.02
 
 
 @pytest.fixture(scope="module")
@@ -74,9 +74,16 @@ def ks():
     return p1, oct_, _imu_ref(root)
 
 
+#: Start of the thrust curve and the elevation spring: least squares of eq. (2b) on the
+#: quasi-static windows of part 1 and the training half (Kf at its floor, the thrust
+#: quadratic, the centre of mass ~2 cm below the elevation axis). With Kf2 started, the fit
+#: skips the linear-thrust continuation of ``fitting.fit``.
+START = {"Kf": 0.01, "Kf2": 0.033, "k_elev": 0.65}
+
+
 def _fit(train, imu, rig="heli_3_10", **kw):
     base = params.preset(rig)
-    cfg = problem.FitConfig(prior=prior.default_prior(base), offset_ref=imu,
+    cfg = problem.FitConfig(prior=prior.default_prior(base), offset_ref=imu, start=START,
                             session_offsets=True, segment_stride_s=STRIDE_S, max_iter=40, **kw)
     return fitting.fit(train, base, cfg, structure=STRUCTURE)
 
