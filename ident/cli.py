@@ -174,6 +174,13 @@ def _cmd_fit(a) -> int:
                   f"[{p.ci_low:.5g}, {p.ci_high:.5g}]{share}")
         h = res.hover
         print(f"  hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V")
+        for b in h["bands"]:
+            print(f"    e in [{b['e_low']:+.1f}, {b['e_high']:+.1f}) rad: logs "
+                  f"{b['measured_V']:.3f} V, model {b['model_V']:.3f} V "
+                  f"({100 * b['rel_error']:+.1f} %, {b['n_windows']} windows)")
+        if len(res.solution.sessions) > 1:
+            for name, off in res.solution.session_offsets.items():
+                print(f"  session {name}: e_offset {off:+.4f} rad")
         for f in res.log_fits:
             print(f"  {Path(f.name).name}: free run {_fmt(f.free_run)}, 0.5 s change "
                   f"{_fmt(f.ahead_change)}")
