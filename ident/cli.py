@@ -71,6 +71,17 @@ def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
     return logs
 
 
+def _starts(items: list[str]) -> dict[str, float]:
+    out = {}
+    for it in items:
+        try:
+            name, value = it.split("=")
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--start {it!r}: expected NAME=VALUE") from None
+    return out
+
+
 def _prior_terms(items: list[str]) -> dict[str, tuple[float, float]]:
     out = {}
     for it in items:
@@ -150,7 +161,7 @@ def _cmd_fit(a) -> int:
                             bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate,
                             arm_rotation=a.arm_rotation == "on", prior=map_prior,
                             session_offsets=session_offsets,
-                            segment_stride_s=a.segment_stride)
+                            segment_stride_s=a.segment_stride, start=_starts(a.start))
     free = _parse_free(a.free)
     if free is not None:
         cfg = replace(cfg, free=free)
@@ -254,6 +265,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--structure", default="lag+pendulum", choices=list(fitting.STRUCTURES))
     f.add_argument("--free", help="comma-separated free parameters (overrides --structure)")
     f.add_argument("--bound", action="append", default=[], help="NAME=LOW:HIGH (repeatable)")
+    f.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
+                   help="start value of a free parameter (a started Kf2 skips the "
+                   "linear-thrust continuation)")
     f.add_argument("--segment", type=float, default=2.0, help="shooting segment length, s")
     f.add_argument("--max-iter", type=int, default=60)
     f.add_argument("--no-hover", action="store_true", help="drop the hover-voltage reference")
