@@ -212,6 +212,9 @@ class _Problem:
             hi = np.concatenate([hi, np.full(len(extra), hi[j])])
             self.is_log = np.concatenate([self.is_log, np.zeros(len(extra), bool)])
         self.free = self.free + extra
+        if not extra:  # one offset for every session: every segment reads slot 0
+            exp_sess = np.zeros_like(exp_sess)
+            self.seg_sess = exp_sess[self.seg.exp]
         self.zlo = np.where(self.is_log, np.log(np.maximum(lo, 1e-300)), lo)
         self.zhi = np.where(self.is_log, np.log(hi), hi)
         nf = len(self.free)
@@ -296,8 +299,11 @@ class _Problem:
         vs, e, p, rate = self.hover.T
         off = self.offsets(z)[self.hover_sess]
         # eq. (2b) at rest, with the restoring torque, the thrust curve and the turning arm
-        return vs - hover_sum_voltage(t["Kf"], t["Kf2"], t["l_h"], grav, t["k_elev"],
-                                      e + off, p, rate, t["k_cf"], t["J_e"])
+        mod = hover_sum_voltage(t["Kf"], t["Kf2"], t["l_h"], grav, t["k_elev"],
+                                e + off, p, rate, t["k_cf"], t["J_e"])
+        # where no positive voltage holds the arm at these parameters, the model says 0 V
+        # (a finite residual that pulls away from such parameters, instead of a NaN)
+        return vs - np.nan_to_num(mod, nan=0.0)
 
     def prior_rows(self, z: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """The rows beside the encoder angles, weighted, and the source of each."""

@@ -207,3 +207,23 @@ def test_arm_rotation_off_and_the_dataset_from_the_cli(mats, tmp_path, capsys):
 def test_validate_takes_a_preset(npz, capsys):
     assert cli.main(["validate", "--params", "heli_3_10", str(npz)]) == 0
     assert "heli_3_10" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("session_offsets", [False, True])
+def test_offset_jacobian_matches_differences_across_sessions(session_offsets):
+    """The offset columns of the Jacobian, one shared or one per session, against differences."""
+    logs = [synthetic.make_log(TRUTH, duration=3.0, seed=s) for s in (1, 2)]
+    logs[0].meta["session"], logs[1].meta["session"] = "a", "b"
+    cfg = problem.FitConfig(session_offsets=session_offsets, segment_s=0.5)
+    pb = problem._Problem(TRUTH, fitting.experiments(logs), cfg)
+    z, x0 = pb.z_of(pb.theta0), pb.seg.x0_guess
+    r, _, _, jz, _ = pb.residuals(z, x0, True)
+    cols = [j for j, k in enumerate(pb.free) if k.startswith("e_offset")]
+    assert len(cols) == (2 if session_offsets else 1)
+    for j in cols:
+        dz = np.zeros_like(z)
+        dz[j] = 1e-6
+        fd = ((pb.residuals(z + dz, x0, False)[0] - pb.residuals(z - dz, x0, False)[0])
+              / 2e-6).reshape(r.shape)
+        # exact sensitivities vs central differences of step 1e-6: agree to 1e-6 relative
+        assert np.abs(fd - jz[..., j]).max() <= 1e-6 * np.abs(fd).max()
