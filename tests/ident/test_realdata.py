@@ -191,7 +191,8 @@ def test_two_sessions_parameters_are_physical(ks_two_sessions):
 
 @pytest.mark.xfail(strict=True, reason="not met: the fit puts e_offset at -0.069 rad "
                    "(+-0.004), the accelerometer at +0.003 (+-0.02): the logs and their hover "
-                   "windows outweigh it (information share of the IMU row 4 %)")
+                   "windows outweigh it (IMU share 4 %); pinned (sd 0.002) the hover model runs "
+                   "15 % and 10 % low in the two bands next to the table of 17 Oct")
 def test_offset_reference_pins_the_offset(ks_part1, ks):
     res, _, _ = ks_part1
     imu, imu_sd = ks[2]
