@@ -86,6 +86,17 @@ def _read(paths: list[str], layout: str | None, allow_glitches: bool) -> list:
     return logs
 
 
+def _starts(items: list[str]) -> dict[str, float]:
+    out = {}
+    for it in items:
+        try:
+            name, value = it.split("=")
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--start {it!r}: expected NAME=VALUE") from None
+    return out
+
+
 def _prior_terms(items: list[str]) -> dict[str, tuple[float, float]]:
     out = {}
     for it in items:
@@ -162,7 +173,7 @@ def _cmd_fit(a) -> int:
                             bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate,
                             arm_rotation=a.arm_rotation == "on", prior=map_prior,
                             session_offsets=session_offsets,
-                            segment_stride_s=a.segment_stride)
+                            segment_stride_s=a.segment_stride, start=_starts(a.start))
     free = _parse_free(a.free)
     if free is not None:
         cfg = replace(cfg, free=free)
@@ -199,6 +210,13 @@ def _cmd_fit(a) -> int:
                   f"[{p.ci_low:.5g}, {p.ci_high:.5g}]{share}")
         h = res.hover
         print(f"  hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V")
+        for b in h["bands"]:
+            print(f"    e in [{b['e_low']:+.1f}, {b['e_high']:+.1f}) rad: logs "
+                  f"{b['measured_V']:.3f} V, model {b['model_V']:.3f} V "
+                  f"({100 * b['rel_error']:+.1f} %, {b['n_windows']} windows)")
+        if len(res.solution.sessions) > 1:
+            for name, off in res.solution.session_offsets.items():
+                print(f"  session {name}: e_offset {off:+.4f} rad")
         for f in res.log_fits:
             print(f"  {Path(f.name).name}: free run {_fmt(f.free_run)}, 0.5 s change "
                   f"{_fmt(f.ahead_change)}")
@@ -306,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model terms to fit")
     f.add_argument("--free", help="comma-separated free parameters (overrides --structure)")
     f.add_argument("--bound", action="append", default=[], help="NAME=LOW:HIGH (repeatable)")
+    f.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
+                   help="start value of a free parameter (a started Kf2 skips the "
+                   "linear-thrust continuation)")
     f.add_argument("--segment", type=cli.positive(60.0, "s"), default=2.0,
                    help="shooting segment length, s")
     f.add_argument("--max-iter", type=cli.count(1, 10000), default=60,

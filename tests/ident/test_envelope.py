@@ -6,6 +6,7 @@ figures are in ``test_realdata.py``.
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ import scipy.io
 from hw import log as hwlog
 from hw import params
 from hw.errors import ConfigError, LogFormatError
-from ident import cli, dataset, fitting, prior, problem, synthetic
+from ident import cli, dataset, fitting, metrics, prior, problem, report, synthetic
 
 #: A structure with no lag, pendulum or friction terms: quick, and the truth below matches it.
 TRUTH = synthetic.synthetic_rig(friction=False).with_(tau_m=0.0, k_pitch=0.0)
@@ -33,8 +34,8 @@ def two_sessions():
 
 
 @pytest.mark.slow
-def test_each_session_gets_its_own_offset(two_sessions):
-    cfg = problem.FitConfig(session_offsets=True, hover=False)
+def test_each_session_gets_its_own_offset(two_sessions, tmp_path):
+    cfg = problem.FitConfig(session_offsets=True)
     res = fitting.fit(two_sessions, "heli_3_10", cfg, structure="report")
     st = res.stats.by_name()
     offs = res.solution.session_offsets
@@ -48,6 +49,14 @@ def test_each_session_gets_its_own_offset(two_sessions):
     assert fitting.session_params(res.solution, fitting.experiments(two_sessions)[1]).e_offset \
         == offs["tue"]
     assert res.toml_tables()["session_e_offset"] == {'"mon"': offs["mon"], '"tue"': offs["tue"]}
+    # the report holds the hover map and stats.json the sessions and the per-band hover check
+    rep = report.write_report(res, fitting.experiments(two_sessions), tmp_path / "rep")
+    assert (rep / "hover_map.png").stat().st_size > 10_000  # a drawn figure, not an empty file
+    summary = json.loads((rep / "stats.json").read_text())
+    assert summary["sessions"]["e_offset"] == offs
+    bands = summary["hover"]["bands"]
+    assert bands and all(b["n_windows"] >= metrics.HOVER_BAND_MIN for b in bands)
+    assert sum(b["n_windows"] for b in bands) <= summary["hover"]["n_windows"]
 
 
 @pytest.mark.slow
@@ -198,3 +207,23 @@ def test_arm_rotation_off_and_the_dataset_from_the_cli(mats, tmp_path, capsys):
 def test_validate_takes_a_preset(npz, capsys):
     assert cli.main(["validate", "--params", "heli_3_10", str(npz)]) == 0
     assert "heli_3_10" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("session_offsets", [False, True])
+def test_offset_jacobian_matches_differences_across_sessions(session_offsets):
+    """The offset columns of the Jacobian, one shared or one per session, against differences."""
+    logs = [synthetic.make_log(TRUTH, duration=3.0, seed=s) for s in (1, 2)]
+    logs[0].meta["session"], logs[1].meta["session"] = "a", "b"
+    cfg = problem.FitConfig(session_offsets=session_offsets, segment_s=0.5)
+    pb = problem._Problem(TRUTH, fitting.experiments(logs), cfg)
+    z, x0 = pb.z_of(pb.theta0), pb.seg.x0_guess
+    r, _, _, jz, _ = pb.residuals(z, x0, True)
+    cols = [j for j, k in enumerate(pb.free) if k.startswith("e_offset")]
+    assert len(cols) == (2 if session_offsets else 1)
+    for j in cols:
+        dz = np.zeros_like(z)
+        dz[j] = 1e-6
+        fd = ((pb.residuals(z + dz, x0, False)[0] - pb.residuals(z - dz, x0, False)[0])
+              / 2e-6).reshape(r.shape)
+        # exact sensitivities vs central differences of step 1e-6: agree to 1e-6 relative
+        assert np.abs(fd - jz[..., j]).max() <= 1e-6 * np.abs(fd).max()
