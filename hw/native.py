@@ -105,6 +105,7 @@ class NativeFunction:
         self._w = np.zeros(max(f.sz_w(), 1))
         self._args = (ctypes.addressof(self._arg), ctypes.addressof(self._res),
                       self._iw.ctypes.data, self._w.ctypes.data, 0)
+        self.sizes = (n_arg, n_res, f.sz_iw(), f.sz_w())
 
     def call(self) -> None:
         """Evaluate on the current ``inputs`` into ``outputs`` (no allocation)."""
@@ -116,3 +117,42 @@ class NativeFunction:
             buf[:] = np.asarray(a, dtype=float).reshape(-1, order="F")
         self.call()
         return [o.copy() for o in self.outputs]
+
+
+class NativeCall:
+    """One caller's binding of a :class:`NativeFunction` to its own buffers.
+
+    The arguments and results are raw addresses (``set_in`` / ``set_out``),
+    so a caller can point them into larger arrays (no copies) and swap them
+    between calls; each binding has its own work arrays, so threads may call
+    one library at once (the call releases the GIL). ``work`` shares the work
+    arrays of another binding used by the same thread.
+    """
+
+    def __init__(self, nf: NativeFunction, work: NativeCall | None = None):
+        n_arg, n_res, n_iw, n_w = nf.sizes
+        self.name = nf.name
+        self._fn = nf._fn
+        self.n_in, self.n_out = len(nf.inputs), len(nf.outputs)
+        self._arg = (ctypes.c_void_p * n_arg)()
+        self._res = (ctypes.c_void_p * n_res)()
+        if work is None:
+            self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+            self._w = np.zeros(max(n_w, 1))
+        else:
+            self._iw, self._w = work._iw, work._w
+        self._args = (ctypes.addressof(self._arg), ctypes.addressof(self._res),
+                      self._iw.ctypes.data, self._w.ctypes.data, 0)
+
+    def set_in(self, i: int, address: int) -> None:
+        """Point input ``i`` at ``address`` (float64 data, the input's size, column-major)."""
+        self._arg[i] = address
+
+    def set_out(self, j: int, address: int) -> None:
+        """Point output ``j`` at ``address`` (room for the output's size)."""
+        self._res[j] = address
+
+    def call(self) -> None:
+        """Evaluate on the bound addresses."""
+        if self._fn(*self._args) != 0:
+            raise SolverError(f"{self.name}: evaluation failed")

@@ -30,6 +30,7 @@ from hw import model
 from hw.errors import ConfigError, SolverError
 from hw.params import RigParams, hover_sum_voltage, point_mass_inertias
 from ident import experiment as xp
+from ident import shooting
 from ident.shooting import simulate_batch
 
 DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
@@ -122,6 +123,38 @@ class Solution:
     segments: xp.Segments = field(repr=False, compare=False)
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """The residuals at one point and, with Jacobians, the Gauss-Newton blocks (internal).
+
+    r (nseg, M, 3) weighted encoder residuals; blocks [(r (k,), J (k, nf))]
+    in the parameter space (see :meth:`_Problem.param_blocks`); with
+    Jacobians A (nseg, 6, 6), B (nseg, 6, nf), C (nf, nf), gx (nseg, 6),
+    gz (nf,): the segments' share of ``J'J`` and ``J'r`` over [x0e, z].
+    """
+
+    r: np.ndarray
+    blocks: list[tuple[np.ndarray, np.ndarray]]
+    A: np.ndarray | None = None
+    B: np.ndarray | None = None
+    C: np.ndarray | None = None
+    gx: np.ndarray | None = None
+    gz: np.ndarray | None = None
+
+    @property
+    def rp(self) -> np.ndarray:
+        """The parameter-space residuals, concatenated (k,)."""
+        return np.concatenate([b[0] for b in self.blocks] + [np.zeros(0)])
+
+    @property
+    def cost(self) -> float:
+        """Half the weighted sum of squares; inf when the simulation did not stay finite."""
+        if not np.isfinite(self.r).all():
+            return math.inf
+        rp = self.rp
+        return 0.5 * (float(np.sum(self.r * self.r)) + float(np.sum(rp * rp)))
+
+
 class _Problem:
     """Residuals and Jacobians of one fit (internal)."""
 
@@ -171,6 +204,14 @@ class _Problem:
         self.w_hover = 1.0 / 0.2
         self.w_off = 0.0 if cfg.offset_ref is None else 1.0 / max(cfg.offset_ref[1], 1e-4)
         self.off_ref = 0.0 if cfg.offset_ref is None else cfg.offset_ref[0]
+        self.data = shooting.SegmentData.of(self.seg.u, self.seg.y, self.seg.dt)
+        # sensitivity columns of the native kernel: the segment state, then every
+        # fittable parameter (one compiled kernel for every free set)
+        self.dirs = tuple(model.THETA_INDEX[k] for k in FITTABLE)
+        self.cols = np.concatenate([np.arange(shooting.N_X0),
+                                    shooting.N_X0 + np.array([FITTABLE.index(k)
+                                                              for k in self.free])])
+        self._lag_cache: tuple | None = None
 
     # --- parameter transforms -------------------------------------------------------
     def z_of(self, theta: np.ndarray) -> np.ndarray:
@@ -186,27 +227,42 @@ class _Problem:
         return np.where(self.is_log, np.exp(z), 1.0)
 
     # --- residuals ------------------------------------------------------------------
+    def _lag0(self, tau: float, vmin: float, vmax: float) -> tuple[np.ndarray, np.ndarray]:
+        """Motor-lag states at every segment start (nseg, 2), V, and their d/d tau_m.
+
+        Run over whole logs, so cached for the last (tau, clamp): a trial step
+        and the next Jacobian share them.
+        """
+        key = (tau, vmin, vmax)
+        if self._lag_cache is not None and self._lag_cache[0] == key:
+            return self._lag_cache[1]
+        seg = self.seg
+        lag0 = np.zeros((seg.n, 2))
+        dlag = np.zeros((seg.n, 2))
+        eps = 1e-6 * tau
+        for i, ex in enumerate(self.exps):
+            m = seg.exp == i
+            if not m.any():
+                continue
+            ks = seg.k0[m]
+            lag0[m] = xp.lag_states(ex, tau, vmin, vmax)[ks]
+            if "tau_m" in self.free:
+                hi = xp.lag_states(ex, tau + eps, vmin, vmax)[ks]
+                lo = xp.lag_states(ex, tau - eps, vmin, vmax)[ks]
+                dlag[m] = (hi - lo) / (2 * eps)
+        self._lag_cache = (key, (lag0, dlag))
+        return lag0, dlag
+
     def _x0_true(self, theta: np.ndarray, x0e: np.ndarray):
         """Segment initial true states (nseg, nx) and d lag0 / d tau (nseg, 2)."""
-        seg = self.seg
-        x0 = np.zeros((seg.n, self.nx))
+        x0 = np.zeros((self.seg.n, self.nx))
         x0[:, :6] = x0e
         x0[:, model.State.E] += theta[model.THETA_INDEX["e_offset"]]
-        dlag = np.zeros((seg.n, 2))
+        dlag = np.zeros((self.seg.n, 2))
         if self.lag:
-            tau = theta[model.THETA_INDEX["tau_m"]]
-            vmin, vmax = theta[model.THETA_INDEX["v_min"]], theta[model.THETA_INDEX["v_max"]]
-            eps = 1e-6 * tau
-            for i, ex in enumerate(self.exps):
-                m = seg.exp == i
-                if not m.any():
-                    continue
-                ks = seg.k0[m]
-                x0[m, 6:8] = xp.lag_states(ex, tau, vmin, vmax)[ks]
-                if "tau_m" in self.free:
-                    hi = xp.lag_states(ex, tau + eps, vmin, vmax)[ks]
-                    lo = xp.lag_states(ex, tau - eps, vmin, vmax)[ks]
-                    dlag[m] = (hi - lo) / (2 * eps)
+            ti = model.THETA_INDEX
+            x0[:, 6:8], dlag = self._lag0(theta[ti["tau_m"]], theta[ti["v_min"]],
+                                          theta[ti["v_max"]])
         return x0, dlag
 
     def model_outputs(self, theta: np.ndarray, x0e: np.ndarray, sens: bool):
@@ -228,13 +284,68 @@ class _Problem:
                                       e + t["e_offset"], p, rate, t["k_cf"], t["J_e"])
 
     def prior_res(self, z: np.ndarray) -> np.ndarray:
+        """Weighted residuals of the absolute references (hover Vs, IMU offset), (k,)."""
         th = self.theta_of(z)
         r = [self.w_hover * self.hover_res(th)]
         if self.w_off:
             r.append([self.w_off * (th[model.THETA_INDEX["e_offset"]] - self.off_ref)])
         return np.concatenate(r)
 
+    def param_blocks(self, z: np.ndarray, jac: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Residual blocks in the parameter space: ``[(r (k,), dr/dz (k, nf))]``.
+
+        Rows that depend on the parameters alone (references, priors) enter the
+        reduced normal equations directly (:func:`_normal`); a new kind of prior
+        is one more block here. ``jac=False`` leaves the Jacobians empty.
+        """
+        rp = self.prior_res(z)
+        if not jac:
+            return [(rp, np.zeros((rp.size, 0)))]
+        # a handful of rows: central differences in z
+        jp = np.zeros((rp.size, self.nf))
+        for j in range(self.nf):
+            dz = np.zeros(self.nf)
+            dz[j] = 1e-6
+            jp[:, j] = (self.prior_res(z + dz) - self.prior_res(z - dz)) / 2e-6
+        return [(rp, jp)]
+
+    def evaluate(self, z: np.ndarray, x0e: np.ndarray, jac: bool) -> Evaluation:
+        """Residuals and, with ``jac``, the Gauss-Newton blocks at (z, x0e).
+
+        The streaming form: the native kernel folds every interval's Jacobian
+        rows into per-segment blocks over [x0e, theta[FITTABLE]]; here they are
+        mapped to [x0e, z] (the elevation offset and the motor lag through the
+        initial state, the log scale through dtheta/dz). Memory O(nseg).
+        """
+        th = self.theta_of(z)
+        x0, dlag = self._x0_true(th, x0e)
+        blocks = self.param_blocks(z, jac)
+        if not jac:
+            r = shooting.shoot(self.data, th, x0, self.w, lag=self.lag)
+            return Evaluation(r, blocks)
+        n0 = shooting.N_X0
+        nc = n0 + len(self.dirs)
+        s0 = np.zeros((self.seg.n, self.nx, nc))
+        s0[:, :n0, :n0] = np.eye(n0)
+        # the true initial elevation is the encoder's plus the offset
+        s0[:, model.State.E, n0 + FITTABLE.index("e_offset")] = 1.0
+        if self.lag:
+            s0[:, 6:8, n0 + FITTABLE.index("tau_m")] = dlag
+        r, hh, gg = shooting.shoot(self.data, th, x0, self.w, lag=self.lag, dirs=self.dirs,
+                                   s0=s0, sens=True)
+        scale = np.concatenate([np.ones(n0), self.dtheta_dz(z)])
+        hq = hh[:, self.cols][:, :, self.cols] * np.outer(scale, scale)
+        gq = gg[:, self.cols] * scale
+        return Evaluation(r, blocks, hq[:, :n0, :n0], hq[:, :n0, n0:], hq[:, n0:, n0:].sum(0),
+                          gq[:, :n0], gq[:, n0:].sum(0))
+
     def residuals(self, z, x0e, jac: bool):
+        """Dense residuals and, with ``jac``, the full Jacobian rows (the reference form).
+
+        Returns r (nseg, M*3), rp and with ``jac`` also jx (nseg, M*3, 6),
+        jz (nseg, M*3, nf), jp: every sensitivity stored, O(N nf) memory. The
+        solver uses :meth:`evaluate`; this form checks it and is the baseline.
+        """
         th = self.theta_of(z)
         ym, ss, dlag = self.model_outputs(th, x0e, jac)
         r = (self.seg.y - ym) * self.w  # (nseg, M, 3)
@@ -252,27 +363,33 @@ class _Problem:
             elif k == "tau_m":
                 jt[..., j] += np.einsum("smok,sk->smo", sy[..., 6:8], dlag)
         jz = -self.w[None, None, :, None] * jt * self.dtheta_dz(z)
-        # priors: a handful of rows, central differences in z
-        jp = np.zeros((rp.size, self.nf))
-        for j in range(self.nf):
-            dz = np.zeros(self.nf)
-            dz[j] = 1e-6
-            jp[:, j] = (self.prior_res(z + dz) - self.prior_res(z - dz)) / 2e-6
+        jp = np.vstack([j for _, j in self.param_blocks(z)])
         ns, m = r.shape[0], r.shape[1] * 3
         return (r.reshape(ns, m), rp, jx.reshape(ns, m, 6), jz.reshape(ns, m, self.nf), jp)
 
 
-def _cost(r, rp) -> float:
-    return 0.5 * (float(np.sum(r * r)) + float(np.sum(rp * rp)))
-
-
-def _normal(r, rp, jx, jz, jp):
+def _normal_dense(r, rp, jx, jz, jp):
+    """Normal-equation blocks from the dense Jacobian rows of :meth:`_Problem.residuals`."""
     A = np.einsum("sij,sik->sjk", jx, jx)
     B = np.einsum("sij,sik->sjk", jx, jz)
     C = np.einsum("sij,sik->jk", jz, jz) + jp.T @ jp
     gx = np.einsum("sij,si->sj", jx, r)
     gz = np.einsum("sij,si->j", jz, r) + jp.T @ rp
     return A, B, C, gx, gz
+
+
+def _normal(ev: Evaluation):
+    """The normal equations' blocks ``(A, B, C, gx, gz)`` of an evaluation with Jacobians.
+
+    A (nseg, 6, 6), B (nseg, 6, nf), gx (nseg, 6) per segment; C (nf, nf) and
+    gz (nf,) shared, with every parameter-space block ``(r, J)`` added as
+    ``J'J`` and ``J'r``.
+    """
+    C, gz = ev.C.copy(), ev.gz.copy()
+    for r, j in ev.blocks:
+        C += j.T @ j
+        gz += j.T @ r
+    return ev.A, ev.B, C, ev.gx, gz
 
 
 def _schur(A, B, C, lam_x=None, lam_z=None):
@@ -285,15 +402,17 @@ def _schur(A, B, C, lam_x=None, lam_z=None):
     return S, ainv_b, A, C
 
 
-def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool]:
+def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool, Evaluation]:
+    """Levenberg-Marquardt from (z, x0e); returns the end point, iterations, convergence
+    and the evaluation (with Jacobians) at the end point."""
     cfg = prob.cfg
-    r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
-    cost = _cost(r, rp)
+    ev = prob.evaluate(z, x0e, True)
+    cost = ev.cost
     lam = 1e-3
     converged = False
     it = 0
     for it in range(1, cfg.max_iter + 1):
-        A, B, C, gx, gz = _normal(r, rp, jx, jz, jp)
+        A, B, C, gx, gz = _normal(ev)
         dA = np.maximum(np.einsum("sii->si", A), 1e-12)
         dC = np.maximum(np.diag(C), 1e-12)
         while True:
@@ -308,22 +427,22 @@ def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool]
             dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
             z_new = np.clip(z + dz, prob.zlo, prob.zhi)
             x_new = x0e + dx
-            r2, rp2 = prob.residuals(z_new, x_new, False)
-            c2 = _cost(r2, rp2) if np.isfinite(r2).all() else math.inf
+            trial = prob.evaluate(z_new, x_new, False)
+            c2 = trial.cost
             if c2 < cost:
                 lam = max(lam / 3.0, 1e-9)
                 break
             lam *= 4.0
             if lam > 1e8:
-                return z, x0e, it, True  # no descent direction left: a minimum
+                return z, x0e, it, True, ev  # no descent direction left: a minimum
         rel = (cost - c2) / max(cost, 1e-300)
         z, x0e, cost = z_new, x_new, c2
         say(f"  iteration {it:2d}: cost {cost:.6g}, lambda {lam:.1e}")
-        r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
+        ev = prob.evaluate(z, x0e, True)
         if rel < cfg.ftol or np.max(np.abs(dz)) < 1e-10:
             converged = True
             break
-    return z, x0e, it, converged
+    return z, x0e, it, converged, ev
 
 
 def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = None) -> Solution:
@@ -351,9 +470,9 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
     x0e = prob.seg.x0_guess.copy()
     iters, conv = 0, False
     for stage in range(1 + max(cfg.reweight, 0)):
-        z, x0e, it, conv = _lm(prob, z, x0e, say)
+        z, x0e, it, conv, ev = _lm(prob, z, x0e, say)
         iters += it
-        r, rp = prob.residuals(z, x0e, False)
+        r = ev.r
         if not (np.isfinite(r).all() and np.isfinite(z).all()):
             raise SolverError("identification diverged (non-finite residuals)", status="nan")
         if stage == max(cfg.reweight, 0):
@@ -368,9 +487,10 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         scales = ", ".join(f"{s:.3g}" for s in 1 / prob.w)
         say(f"stage {stage + 1}: residual scales [{scales}] rad, "
             f"hover {1 / prob.w_hover:.3g} V")
-    r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
-    A, B, C, _, _ = _normal(r, rp, jx, jz, jp)
+    # the information matrix at the end point: the last stage's own evaluation
+    A, B, C, _, _ = _normal(ev)
     S, _, _, _ = _schur(A, B, C)
+    r, rp = ev.r.reshape(ev.r.shape[0], -1), ev.rp
     th = prob.theta_of(z)
     if not (np.all(np.isfinite(S)) and np.all(np.isfinite(r)) and np.all(np.isfinite(th))):
         raise SolverError("the fit diverged (non-finite residuals or information matrix); "

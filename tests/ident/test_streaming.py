@@ -1,0 +1,92 @@
+"""The streaming Gauss-Newton assembly against the dense reference, and its memory."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from hw.params import preset
+from ident import experiment as xp
+from ident import problem, synthetic
+
+
+def _problem(duration: float, seed: int = 4, **cfg) -> problem._Problem:
+    truth = synthetic.synthetic_rig()
+    log = synthetic.make_log(truth, duration=duration, seed=seed)
+    free = problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2")
+    config = problem.FitConfig(free=free, start={"Kf2": 0.002}, **cfg)
+    return problem._Problem(preset("heli_3_10").with_(k_cf=1.0), [xp.from_log(log)], config)
+
+
+@pytest.fixture(scope="module")
+def small():
+    prob = _problem(6.0, offset_ref=(-0.5, 0.02))
+    rng = np.random.default_rng(3)
+    # away from the start point, where every Jacobian column is exercised
+    z = prob.z_of(prob.theta0) + rng.normal(0.0, 0.05, prob.nf)
+    x0e = prob.seg.x0_guess + rng.normal(0.0, 1e-3, prob.seg.x0_guess.shape)
+    prob.w = np.array([120.0, 80.0, 60.0])
+    return prob, z, x0e
+
+
+def test_streaming_blocks_equal_dense_reference(small):
+    prob, z, x0e = small
+    ref = problem._normal_dense(*prob.residuals(z, x0e, True))
+    ev = prob.evaluate(z, x0e, True)
+    got = problem._normal(ev)
+    for name, a, b in zip(("A", "B", "C", "gx", "gz"), got, ref, strict=True):
+        # the same products summed in another order: equal to rounding
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max(), err_msg=name)
+    r_dense, rp_dense = prob.residuals(z, x0e, False)
+    np.testing.assert_allclose(ev.r, r_dense, rtol=0, atol=1e-12 * np.abs(r_dense).max())
+    np.testing.assert_array_equal(ev.rp, rp_dense)  # the same function of z
+
+
+def test_trial_evaluation_equals_jacobian_evaluation(small):
+    prob, z, x0e = small
+    full, trial = prob.evaluate(z, x0e, True), prob.evaluate(z, x0e, False)
+    np.testing.assert_array_equal(full.r, trial.r)  # one RK4 recursion, bit for bit
+    assert full.cost == trial.cost
+
+
+def test_extra_parameter_block_enters_reduced_equations(small):
+    """A prior on Kf as one more (r, J) block adds J'J to C and J'r to gz, nothing else."""
+    prob, z, x0e = small
+    ev = prob.evaluate(z, x0e, True)
+    j = np.zeros((1, prob.nf))
+    j[0, prob.free.index("Kf")] = 1.0 / 0.01
+    rk = np.array([0.3])
+    base = problem._normal(ev)
+    ev2 = problem.Evaluation(ev.r, ev.blocks + [(rk, j)], ev.A, ev.B, ev.C, ev.gx, ev.gz)
+    got = problem._normal(ev2)
+    np.testing.assert_array_equal(got[0], base[0])
+    np.testing.assert_allclose(got[2] - base[2], j.T @ j, rtol=1e-12, atol=1e-6)
+    np.testing.assert_allclose(got[4] - base[4], j.T @ rk, rtol=1e-12, atol=1e-9)
+    assert ev2.cost == pytest.approx(ev.cost + 0.5 * 0.09, rel=1e-12)
+
+
+def _peak_bytes(duration: float) -> tuple[int, int]:
+    prob = _problem(duration, hover=False)
+    z, x0e = prob.z_of(prob.theta0), prob.seg.x0_guess
+    prob.evaluate(z, x0e, True)  # compile and cache outside the measurement
+    tracemalloc.start()
+    prob.evaluate(z, x0e, True)
+    prob.evaluate(z, x0e, False)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak, prob.seg.n
+
+
+@pytest.mark.slow
+def test_memory_per_sample_is_bounded():
+    p1, n1 = _peak_bytes(20.0)
+    p2, n2 = _peak_bytes(40.0)
+    assert n2 >= 2 * n1 - 1  # twice the segments (the first second is not fitted)
+    # linear in the data: twice the log, at most 2.3x the peak (2x plus fixed buffers)
+    assert p2 < 2.3 * p1 * (n2 / (2 * n1)), (p1, p2, n1, n2)
+    # and small: the dense Jacobian rows alone would take 3 x (6 + 12) x 8 / 5 = 86 bytes
+    # per 2 ms sample (the stored sensitivities 5x more); the streaming form keeps none
+    per_sample = p2 / (n2 * 2.0 / 0.002)
+    assert per_sample < 86.0, per_sample
