@@ -93,6 +93,51 @@ def _batch_native(lag: bool, sens: bool) -> NativeFunction:
     return NativeFunction(ca.Function(name, ins, outs))
 
 
+CHUNK = 100  # measurement intervals per call of the one-segment trajectory kernel
+
+
+@cache
+def _trajectory_native(lag: bool) -> NativeFunction:
+    """One segment, CHUNK intervals: ``(x (nx), U (2*STEPS*CHUNK), theta, h) -> X (nx*CHUNK)``,
+    the states after each interval (a long free run costs one call per CHUNK intervals)."""
+    nx = model.nx_of(lag)
+    f1 = _step_function(lag, False)
+    xm, um = ca.MX.sym("x", nx), ca.MX.sym("U", model.NU, STEPS)
+    thm, hm = ca.MX.sym("theta", model.N_THETA), ca.MX.sym("h")
+    xc = xm
+    for k in range(STEPS):
+        xc = f1(xc, um[:, k], thm, hm)
+    acc = ca.Function("k", [xm, um, thm, hm], [xc]).mapaccum("acc", CHUNK)
+    ub = ca.MX.sym("Ub", model.NU * STEPS * CHUNK)
+    out = acc(xm, ca.reshape(ub, model.NU, STEPS * CHUNK), thm, hm)
+    name = f"ident_traj_{int(lag)}_{STEPS}_{CHUNK}"
+    return NativeFunction(ca.Function(name, [xm, ub, thm, hm], [ca.vec(out)]))
+
+
+def _trajectory(theta: np.ndarray, x0: np.ndarray, u: np.ndarray, h: float, lag: bool,
+                xs: np.ndarray) -> None:
+    """States of one segment every STEPS steps into xs (nm + 1, nx), chunk by chunk."""
+    nf = _trajectory_native(lag)
+    xb, ub, thb, hb = nf.inputs
+    thb[:] = theta
+    hb[0] = h
+    nx = x0.size
+    nm = u.shape[0] // STEPS
+    xs[0] = x0
+    xb[:] = x0
+    per = STEPS * CHUNK
+    for k0 in range(0, nm, CHUNK):
+        n = min(CHUNK, nm - k0)
+        chunk = u[k0 * STEPS:k0 * STEPS + per]
+        ub.reshape(per, model.NU)[:chunk.shape[0]] = chunk
+        # past the end: the last input repeated (its states are not kept)
+        ub.reshape(per, model.NU)[chunk.shape[0]:] = chunk[-1]
+        nf.call()
+        out = nf.outputs[0].reshape(CHUNK, nx)
+        xs[k0 + 1:k0 + 1 + n] = out[:n]
+        xb[:] = out[CHUNK - 1]
+
+
 def simulate_batch(theta: np.ndarray, x0: np.ndarray, u: np.ndarray, h: float, *,
                    lag: bool, sens: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """Simulate segments from their initial states over their inputs.
@@ -110,22 +155,30 @@ def simulate_batch(theta: np.ndarray, x0: np.ndarray, u: np.ndarray, h: float, *
     -------
     x : (nseg, nsteps // STEPS + 1, nx) states every STEPS steps, x[:, 0] = x0.
     s : (nseg, nsteps // STEPS + 1, nx, nx + N_THETA) dx/d[x0, theta], or None.
+
+    Memory: the outputs and O(BATCH * STEPS) buffers (no copy of u).
     """
     nseg, nx = x0.shape
     nsteps = u.shape[1]
     if nsteps % STEPS:
         raise ValueError(f"nsteps must be a multiple of {STEPS}, got {nsteps}")
-    nm = nsteps // STEPS
-    nz = nx + model.N_THETA
-    nf = _batch_native(nx == 8, sens)
     if (nx == 8) != lag:
         raise ValueError(f"x0 has {nx} states but lag={lag}")
+    nm = nsteps // STEPS
+    nz = nx + model.N_THETA
     xs = np.empty((nseg, nm + 1, nx))
+    if not sens and nseg < BATCH // 2:
+        # a few long stretches (a free run): one lane, many intervals per call
+        for i in range(nseg):
+            _trajectory(theta, x0[i], u[i], h, lag, xs[i])
+        return xs, None
+    nf = _batch_native(lag, sens)
     ss = np.empty((nseg, nm + 1, nx, nz)) if sens else None
     nfi, nfo = nf.inputs, nf.outputs
     th_buf = nfi[3] if sens else nfi[2]
     th_buf[:] = theta
     (nfi[4] if sens else nfi[3])[0] = h
+    u_in = (nfi[2] if sens else nfi[1]).reshape(BATCH, STEPS, model.NU)
     s0 = np.zeros((nx, nz))
     s0[:, :nx] = np.eye(nx)
     for b0 in range(0, nseg, BATCH):
@@ -134,19 +187,15 @@ def simulate_batch(theta: np.ndarray, x0: np.ndarray, u: np.ndarray, h: float, *
         xb = np.zeros((BATCH, nx))
         xb[:nb] = x0[idx]
         xb[nb:] = x0[idx[0]]  # padding lanes repeat a real segment (finite values)
-        ub = np.empty((BATCH, nsteps, model.NU))
-        ub[:nb] = u[idx]
-        ub[nb:] = u[idx[0]]
         xs[idx, 0] = x0[idx]
         nfi[0][:] = xb.reshape(-1)
         if sens:
             ss[idx, 0] = s0
             nfi[1][:] = np.broadcast_to(s0.T, (BATCH, nz, nx)).reshape(-1)
         # column-major (2, STEPS*BATCH): lane b occupies columns b*STEPS .. b*STEPS+STEPS-1
-        ucol = ub.reshape(BATCH, nm, STEPS, model.NU).transpose(1, 0, 2, 3).reshape(nm, -1)
-        u_in = nfi[2] if sens else nfi[1]
         for k in range(nm):
-            u_in[:] = ucol[k]
+            u_in[:nb] = u[b0:b0 + nb, k * STEPS:(k + 1) * STEPS]
+            u_in[nb:] = u_in[0]
             nf.call()
             xo = nfo[0].reshape(BATCH, nx)
             xs[idx, k + 1] = xo[:nb]

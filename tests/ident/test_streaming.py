@@ -7,9 +7,10 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from hw import model, sim
 from hw.params import preset
 from ident import experiment as xp
-from ident import problem, synthetic
+from ident import problem, shooting, synthetic
 
 
 def _problem(duration: float, seed: int = 4, **cfg) -> problem._Problem:
@@ -90,3 +91,17 @@ def test_memory_per_sample_is_bounded():
     # per 2 ms sample (the stored sensitivities 5x more); the streaming form keeps none
     per_sample = p2 / (n2 * 2.0 / 0.002)
     assert per_sample < 86.0, per_sample
+
+
+def test_long_free_run_matches_plant_simulation(rng):
+    """A few long stretches go through the one-lane trajectory kernel (chunks of intervals)."""
+    p = preset("heli_3_10").with_(tau_m=0.12, k_pitch=0.05)
+    nsteps = (3 * shooting.CHUNK + 7) * shooting.STEPS  # a partial last chunk
+    x0 = np.tile(model.hover_state(p), (2, 1))
+    x0[1, 0] = 0.2
+    u = p.Vs0 / 2 + rng.normal(0.0, 1.5, (2, nsteps, 2))
+    xs, _ = shooting.simulate_batch(model.theta_of(p), x0, u, sim.PLANT_DT, lag=True)
+    for i in range(2):
+        ref = sim.simulate_inputs(p, x0[i], u[i])
+        # the same RK4 of the same CasADi model: equal to rounding
+        np.testing.assert_allclose(xs[i], ref[::shooting.STEPS], atol=1e-12)
