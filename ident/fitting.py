@@ -98,7 +98,7 @@ def experiments(logs: list[Log | xp.Experiment],
 
 def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         cfg: problem.FitConfig | None = None, *, structure: str | None = None,
-        prune: bool = True) -> FitResult:
+        prune: bool = True, warm: problem.Solution | None = None) -> FitResult:
     """Identify the free parameters of ``rig`` (a preset name or RigParams) from logs.
 
     ``structure`` names an entry of STRUCTURES and overrides ``cfg.free``.
@@ -106,6 +106,7 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     at 0 and the rest refitted, so that no reported parameter sits at a bound.
     A free quadratic thrust term ``Kf2`` (without a start value) is fitted by
     continuation: first the linear-thrust fit, then Kf2 freed from it.
+    ``warm``: a previous solution on the same logs whose segment states start this fit.
     Raises ConfigError / LogFormatError on bad input, SolverError on failure.
     """
     base = hwp.resolve(rig)
@@ -127,14 +128,14 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         start = {k: getattr(lin.params, k) for k in lin.solution.free} | {"Kf2": KF2_START}
         res = fit(logs, lin.params.with_(name=base.name),
                   replace(cfg, free=tuple(lin.solution.free) + ("Kf2",), start=start,
-                          warm_segments=()), prune=prune)
+                          warm_segments=()), prune=prune, warm=lin.solution)
         # terms pruned in either stage (the second may prune Kf2 itself)
         pruned = [r.structure.split(" without ")[1] for r in (lin, res)
                   if " without " in r.structure]
         name = (structure or "custom") + (" without " + ",".join(pruned) if pruned else "")
         return replace(res, structure=name)
     exps = experiments(logs, cfg.travel_rate_max)
-    sol = problem.solve(base, exps, cfg)
+    sol = problem.solve(base, exps, cfg, warm=warm)
     st = stats.compute(sol)
     pruned: list[str] = []
     while prune:
@@ -150,7 +151,7 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         cfg = replace(cfg, free=tuple(k for k in cfg.free if k not in zero),
                       start={k: v for k, v in cfg.start.items() if k not in zero},
                       warm_segments=())
-        sol = problem.solve(base, exps, cfg)
+        sol = problem.solve(base, exps, cfg, warm=sol)
         st = stats.compute(sol)
     fits = tuple(metrics.log_fit(sol.params, ex) for ex in exps)
     name = structure or next((k for k, v in STRUCTURES.items() if v == tuple(cfg.free)),

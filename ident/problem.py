@@ -402,37 +402,77 @@ def _schur(A, B, C, lam_x=None, lam_z=None):
     return S, ainv_b, A, C
 
 
+def _step(A, B, C, gx, gz, lam, free):
+    """The damped Gauss-Newton step over [x0e, z] with the z outside ``free`` held (dz = 0).
+
+    Marquardt damping ``lam * diag`` on every block; the segment states are
+    eliminated by the Schur complement (O(nseg) small solves). Returns (dx, dz).
+    """
+    dA = np.maximum(np.einsum("sii->si", A), 1e-12)
+    dC = np.maximum(np.diag(C), 1e-12)
+    S, ainv_b, Al, _ = _schur(A, B, C, lam * dA[:, :, None] * np.eye(A.shape[1]),
+                              lam * np.diag(dC))
+    ainv_g = np.linalg.solve(Al, gx[..., None])[..., 0]
+    rhs = gz - np.einsum("sji,sj->i", B, ainv_g)
+    dz = np.zeros(gz.size)
+    Sf = S[np.ix_(free, free)]
+    try:
+        dz[free] = -np.linalg.solve(Sf, rhs[free])
+    except np.linalg.LinAlgError:
+        dz[free] = -np.linalg.lstsq(Sf, rhs[free], rcond=None)[0]
+    return dz, ainv_g, ainv_b
+
+
+def _model_decrease(A, B, C, gx, gz, dx, dz) -> float:
+    """Decrease of the Gauss-Newton model ``-(g'h + h'Hh / 2)`` along h = (dx, dz)."""
+    hh = (np.einsum("si,sij,sj->", dx, A, dx) + 2.0 * np.einsum("si,sij,j->", dx, B, dz)
+          + dz @ C @ dz)
+    return -float(np.sum(gx * dx) + gz @ dz) - 0.5 * float(hh)
+
+
 def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool, Evaluation]:
-    """Levenberg-Marquardt from (z, x0e); returns the end point, iterations, convergence
-    and the evaluation (with Jacobians) at the end point."""
+    """Levenberg-Marquardt from (z, x0e) within the bounds of z.
+
+    Returns the end point, the iterations, whether it converged and the
+    evaluation (with Jacobians) at the end point. A parameter on a bound whose
+    step points out of the box is held there for that step (an active set, so
+    the step is the model's minimizer on the face, not a clipped one). The
+    damping follows the gain ratio of actual to predicted decrease (Nielsen's
+    rule, Madsen, Nielsen & Tingleff 2004, eq. 3.16).
+    """
     cfg = prob.cfg
     ev = prob.evaluate(z, x0e, True)
     cost = ev.cost
-    lam = 1e-3
+    lam, nu = 1e-3, 2.0
     converged = False
     it = 0
+    span = prob.zhi - prob.zlo
     for it in range(1, cfg.max_iter + 1):
         A, B, C, gx, gz = _normal(ev)
-        dA = np.maximum(np.einsum("sii->si", A), 1e-12)
-        dC = np.maximum(np.diag(C), 1e-12)
         while True:
-            lx = lam * dA[:, :, None] * np.eye(6)
-            S, ainv_b, Al, _ = _schur(A, B, C, lx, lam * np.diag(dC))
-            ainv_g = np.linalg.solve(Al, gx[..., None])[..., 0]
-            rhs = gz - np.einsum("sji,sj->i", B, ainv_g)
-            try:
-                dz = -np.linalg.solve(S, rhs)
-            except np.linalg.LinAlgError:
-                dz = -np.linalg.lstsq(S, rhs, rcond=None)[0]
-            dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
+            free = np.ones(prob.nf, dtype=bool)
+            for _ in range(prob.nf):
+                dz, ainv_g, ainv_b = _step(A, B, C, gx, gz, lam, free)
+                out = ((z <= prob.zlo + 1e-12 * span) & (dz < 0)) | \
+                      ((z >= prob.zhi - 1e-12 * span) & (dz > 0))
+                if not (out & free).any():
+                    break
+                free &= ~out
             z_new = np.clip(z + dz, prob.zlo, prob.zhi)
+            dz = z_new - z
+            # the segment states' best response to the step actually taken
+            dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
             x_new = x0e + dx
             trial = prob.evaluate(z_new, x_new, False)
             c2 = trial.cost
-            if c2 < cost:
-                lam = max(lam / 3.0, 1e-9)
+            pred = _model_decrease(A, B, C, gx, gz, dx, dz)
+            if c2 < cost and pred > 0:
+                rho = (cost - c2) / pred
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+                nu = 2.0
                 break
-            lam *= 4.0
+            lam *= nu
+            nu *= 2.0
             if lam > 1e8:
                 return z, x0e, it, True, ev  # no descent direction left: a minimum
         rel = (cost - c2) / max(cost, 1e-300)
@@ -445,9 +485,30 @@ def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool,
     return z, x0e, it, converged, ev
 
 
-def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = None) -> Solution:
+def _warm_states(prob: _Problem, warm: Solution | None) -> np.ndarray:
+    """Segment states to start from: a previous solution's where a segment starts at the
+    same sample of the same log (same measurement there), else the data's guess."""
+    x0e = prob.seg.x0_guess.copy()
+    if warm is None:
+        return x0e
+    old = warm.segments
+    at = {(int(e), int(k)): i for i, (e, k) in enumerate(zip(old.exp, old.k0, strict=True))}
+    e_off = warm.params.e_offset
+    for i, (e, k) in enumerate(zip(prob.seg.exp, prob.seg.k0, strict=True)):
+        j = at.get((int(e), int(k)))
+        if j is not None and np.array_equal(old.y[j, 0], prob.seg.y[i, 0]):
+            x0e[i] = warm.x0[j, :6]
+            x0e[i, model.State.E] -= e_off  # the solution keeps true states
+    return x0e
+
+
+def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = None, *,
+          warm: Solution | None = None) -> Solution:
     """Fit the free parameters of ``base`` to the experiments.
 
+    ``warm``: a previous solution on the same experiments; its segment states
+    start the segments that begin where its own did (a refit with other free
+    parameters then starts at the previous optimum).
     Raises ConfigError for an impossible request (unknown parameter, bounds,
     no usable data) and SolverError when the fit produces non-finite values.
     """
@@ -460,14 +521,14 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         if seg_s >= cfg.segment_s:
             continue
         say(f"warm start on {seg_s} s segments")
-        pre = solve(base, exps, replace(cfg, segment_s=seg_s, warm_segments=(), reweight=0,
-                                        max_iter=min(cfg.max_iter, 30)))
-        base = base.with_(**{k: getattr(pre.params, k) for k in cfg.free})
+        warm = solve(base, exps, replace(cfg, segment_s=seg_s, warm_segments=(), reweight=0,
+                                         max_iter=min(cfg.max_iter, 30)), warm=warm)
+        base = base.with_(**{k: getattr(warm.params, k) for k in cfg.free})
     prob = _Problem(base, exps, cfg)
     say(f"fitting {prob.nf} parameters {list(prob.free)} on {prob.seg.n} segments of "
         f"{cfg.segment_s} s from {len(exps)} log(s), {prob.hover.shape[0]} hover points")
     z = prob.z_of(prob.theta0)
-    x0e = prob.seg.x0_guess.copy()
+    x0e = _warm_states(prob, warm)
     iters, conv = 0, False
     for stage in range(1 + max(cfg.reweight, 0)):
         z, x0e, it, conv, ev = _lm(prob, z, x0e, say)
