@@ -430,25 +430,27 @@ def _model_decrease(A, B, C, gx, gz, dx, dz) -> float:
     return -float(np.sum(gx * dx) + gz @ dz) - 0.5 * float(hh)
 
 
-def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool, Evaluation]:
-    """Levenberg-Marquardt from (z, x0e) within the bounds of z.
+def _lm(prob: _Problem, z, x0e, say, lam: float = 1e-3):
+    """Levenberg-Marquardt from (z, x0e) within the bounds of z, damping ``lam`` at first.
 
-    Returns the end point, the iterations, whether it converged and the
-    evaluation (with Jacobians) at the end point. A parameter on a bound whose
-    step points out of the box is held there for that step (an active set, so
-    the step is the model's minimizer on the face, not a clipped one). The
-    damping follows the gain ratio of actual to predicted decrease (Nielsen's
-    rule, Madsen, Nielsen & Tingleff 2004, eq. 3.16).
+    Returns (z, x0e, iterations, converged, the evaluation with Jacobians at
+    the end point, the last damping). A parameter on a bound whose step points
+    out of the box is held there for that step (an active set, so the step is
+    the model's minimizer on the face, not a clipped one). The damping follows
+    the gain ratio of actual to predicted decrease (Nielsen's rule, Madsen,
+    Nielsen & Tingleff 2004, eq. 3.16). Converged: the last step gained less
+    than ``ftol`` (relative), or the next one is predicted to.
     """
     cfg = prob.cfg
     ev = prob.evaluate(z, x0e, True)
     cost = ev.cost
-    lam, nu = 1e-3, 2.0
+    nu = 2.0
     converged = False
     it = 0
     span = prob.zhi - prob.zlo
     for it in range(1, cfg.max_iter + 1):
         A, B, C, gx, gz = _normal(ev)
+        first = True
         while True:
             free = np.ones(prob.nf, dtype=bool)
             for _ in range(prob.nf):
@@ -463,9 +465,14 @@ def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool,
             # the segment states' best response to the step actually taken
             dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
             x_new = x0e + dx
+            pred = _model_decrease(A, B, C, gx, gz, dx, dz)
+            if first and lam < 1e-2 and pred < cfg.ftol * cost:
+                # the (mildly damped) model has no gain left above the tolerance:
+                # this point is the minimum, and its Jacobian is at hand
+                return z, x0e, it - 1, True, ev, lam
+            first = False
             trial = prob.evaluate(z_new, x_new, False)
             c2 = trial.cost
-            pred = _model_decrease(A, B, C, gx, gz, dx, dz)
             if c2 < cost and pred > 0:
                 rho = (cost - c2) / pred
                 lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
@@ -474,7 +481,7 @@ def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool,
             lam *= nu
             nu *= 2.0
             if lam > 1e8:
-                return z, x0e, it, True, ev  # no descent direction left: a minimum
+                return z, x0e, it, True, ev, lam  # no descent direction left: a minimum
         rel = (cost - c2) / max(cost, 1e-300)
         z, x0e, cost = z_new, x_new, c2
         say(f"  iteration {it:2d}: cost {cost:.6g}, lambda {lam:.1e}")
@@ -482,7 +489,7 @@ def _lm(prob: _Problem, z, x0e, say) -> tuple[np.ndarray, np.ndarray, int, bool,
         if rel < cfg.ftol or np.max(np.abs(dz)) < 1e-10:
             converged = True
             break
-    return z, x0e, it, converged, ev
+    return z, x0e, it, converged, ev, lam
 
 
 def _warm_states(prob: _Problem, warm: Solution | None) -> np.ndarray:
@@ -529,9 +536,10 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         f"{cfg.segment_s} s from {len(exps)} log(s), {prob.hover.shape[0]} hover points")
     z = prob.z_of(prob.theta0)
     x0e = _warm_states(prob, warm)
-    iters, conv = 0, False
+    iters, conv, lam = 0, False, 1e-3
     for stage in range(1 + max(cfg.reweight, 0)):
-        z, x0e, it, conv, ev = _lm(prob, z, x0e, say)
+        # a re-weighted stage starts next to the last minimum: with its damping
+        z, x0e, it, conv, ev, lam = _lm(prob, z, x0e, say, lam)
         iters += it
         r = ev.r
         if not (np.isfinite(r).all() and np.isfinite(z).all()):

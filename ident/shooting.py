@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from hw import model
+from hw.errors import ConfigError
 from hw.native import NativeCall, NativeFunction
 
 BATCH = 16  # segments per native call
@@ -299,10 +300,25 @@ def _shoot_native(lag: bool, dirs: tuple[int, ...], sens: bool) -> NativeFunctio
 
 def threads() -> int:
     """Worker threads of :func:`shoot`: ``$HELILAB_THREADS``, else the usable cores."""
-    env = os.environ.get("HELILAB_THREADS")
+    env = os.environ.get("HELILAB_THREADS", "").strip()
     if env:
-        return max(int(env), 1)
+        if not env.isdigit() or int(env) < 1:
+            raise ConfigError(f"HELILAB_THREADS must be a positive integer, got {env!r}")
+        return int(env)
     return max(len(os.sched_getaffinity(0)), 1)
+
+
+_POOL: tuple[int, int, ThreadPoolExecutor] | None = None
+
+
+def _pool(n: int) -> ThreadPoolExecutor:
+    """A pool of n threads kept between calls (and made anew in a forked child)."""
+    global _POOL
+    if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] != n:
+        if _POOL is not None and _POOL[0] == os.getpid():
+            _POOL[2].shutdown(wait=False)
+        _POOL = (os.getpid(), n, ThreadPoolExecutor(n, thread_name_prefix="helilab-shoot"))
+    return _POOL[2]
 
 
 @dataclass(frozen=True)
@@ -435,8 +451,7 @@ def shoot(data: SegmentData, theta: np.ndarray, x0: np.ndarray, w: np.ndarray, *
     if nt <= 1:
         run(starts)
     else:
-        with ThreadPoolExecutor(nt) as pool:
-            list(pool.map(run, [starts[i::nt] for i in range(nt)]))
+        list(_pool(nt).map(run, [starts[i::nt] for i in range(nt)]))
     r = r[:, :nseg].transpose(1, 0, 2)
     if not sens:
         return r

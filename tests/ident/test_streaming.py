@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hw import model, sim
+from hw.errors import ConfigError
 from hw.params import preset
 from ident import experiment as xp
 from ident import problem, shooting, synthetic
@@ -50,6 +51,26 @@ def test_trial_evaluation_equals_jacobian_evaluation(small):
     full, trial = prob.evaluate(z, x0e, True), prob.evaluate(z, x0e, False)
     np.testing.assert_array_equal(full.r, trial.r)  # one RK4 recursion, bit for bit
     assert full.cost == trial.cost
+
+
+def test_threads_do_not_change_the_result(small, monkeypatch):
+    prob, z, x0e = small
+    monkeypatch.setenv("HELILAB_THREADS", "1")
+    one = prob.evaluate(z, x0e, True)
+    monkeypatch.setenv("HELILAB_THREADS", "3")
+    three = prob.evaluate(z, x0e, True)
+    # every segment's blocks are summed by one thread in a fixed order: bit for bit
+    for a, b in ((one.r, three.r), (one.A, three.A), (one.B, three.B), (one.C, three.C),
+                 (one.gz, three.gz)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_thread_count_is_a_config_error(monkeypatch):
+    monkeypatch.setenv("HELILAB_THREADS", "two")
+    with pytest.raises(ConfigError, match="HELILAB_THREADS must be a positive integer"):
+        shooting.threads()
+    monkeypatch.setenv("HELILAB_THREADS", "2")
+    assert shooting.threads() == 2
 
 
 def test_extra_parameter_block_enters_reduced_equations(small):
