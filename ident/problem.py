@@ -11,10 +11,14 @@ eq. (2b) in flight and, where an IMU saw gravity, the elevation offset.
 
 The solver is Levenberg-Marquardt (Gauss-Newton with damping) on
 ``z = [transformed parameters; segment states]`` with CasADi's exact forward
-sensitivities (:mod:`ident.shooting`). The segment states are eliminated per
-iteration by a Schur complement, so a step costs O(nseg) small solves.
-Positive parameters live in log space; every parameter has bounds and can be
-fixed.
+sensitivities (:mod:`ident.shooting`). The Jacobian is never stored: the
+native kernel folds each segment's rows into its blocks of ``J'J`` and
+``J'r`` as it simulates (:meth:`_Problem.evaluate`), residual rows in the
+parameter space alone (references, priors) come as ``(r, J)`` blocks
+(:meth:`_Problem.param_blocks`), and the segment states are eliminated per
+iteration by a Schur complement, so an iteration costs O(N) time and
+O(nseg) memory. Positive parameters live in log space; every parameter has
+bounds and can be fixed.
 """
 
 from __future__ import annotations
@@ -461,12 +465,13 @@ def _lm(prob: _Problem, z, x0e, say, lam: float = 1e-3):
                     break
                 free &= ~out
             z_new = np.clip(z + dz, prob.zlo, prob.zhi)
+            clipped = not np.array_equal(z_new, z + dz)
             dz = z_new - z
             # the segment states' best response to the step actually taken
             dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
             x_new = x0e + dx
             pred = _model_decrease(A, B, C, gx, gz, dx, dz)
-            if first and lam < 1e-2 and pred < cfg.ftol * cost:
+            if first and not clipped and lam < 1e-2 and pred < cfg.ftol * cost:
                 # the (mildly damped) model has no gain left above the tolerance:
                 # this point is the minimum, and its Jacobian is at hand
                 return z, x0e, it - 1, True, ev, lam
