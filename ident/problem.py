@@ -410,7 +410,9 @@ def _step(A, B, C, gx, gz, lam, free):
     """The damped Gauss-Newton step over [x0e, z] with the z outside ``free`` held (dz = 0).
 
     Marquardt damping ``lam * diag`` on every block; the segment states are
-    eliminated by the Schur complement (O(nseg) small solves). Returns (dx, dz).
+    eliminated by the Schur complement (O(nseg) small solves). Returns dz (nf,)
+    and the per-segment ``A^-1 gx`` (nseg, 6) and ``A^-1 B`` (nseg, 6, nf) that
+    give ``dx = -(A^-1 gx + A^-1 B dz)``.
     """
     dA = np.maximum(np.einsum("sii->si", A), 1e-12)
     dC = np.maximum(np.diag(C), 1e-12)
