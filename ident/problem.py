@@ -11,10 +11,14 @@ eq. (2b) in flight and, where an IMU saw gravity, the elevation offset.
 
 The solver is Levenberg-Marquardt (Gauss-Newton with damping) on
 ``z = [transformed parameters; segment states]`` with CasADi's exact forward
-sensitivities (:mod:`ident.shooting`). The segment states are eliminated per
-iteration by a Schur complement, so a step costs O(nseg) small solves.
-Positive parameters live in log space; every parameter has bounds and can be
-fixed.
+sensitivities (:mod:`ident.shooting`). The Jacobian is never stored: the
+native kernel folds each segment's rows into its blocks of ``J'J`` and
+``J'r`` as it simulates (:meth:`_Problem.evaluate`), residual rows in the
+parameter space alone (references, priors) come as ``(r, J)`` blocks
+(:meth:`_Problem.param_blocks`), and the segment states are eliminated per
+iteration by a Schur complement, so an iteration costs O(N) time and
+O(nseg) memory. Positive parameters live in log space; every parameter has
+bounds and can be fixed.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from hw.errors import ConfigError, SolverError
 from hw.params import RigParams, hover_sum_voltage, point_mass_inertias
 from ident import experiment as xp
 from ident import prior as pri
+from ident import shooting
 from ident.shooting import simulate_batch
 
 DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
@@ -155,6 +160,38 @@ class Solution:
         return {k: self.session_offsets[k.split("@", 1)[1]] for k in self.free if "@" in k}
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """The residuals at one point and, with Jacobians, the Gauss-Newton blocks (internal).
+
+    r (nseg, M, 3) weighted encoder residuals; blocks [(r (k,), J (k, nf))]
+    in the parameter space (see :meth:`_Problem.param_blocks`); with
+    Jacobians A (nseg, 6, 6), B (nseg, 6, nf), C (nf, nf), gx (nseg, 6),
+    gz (nf,): the segments' share of ``J'J`` and ``J'r`` over [x0e, z].
+    """
+
+    r: np.ndarray
+    blocks: list[tuple[np.ndarray, np.ndarray]]
+    A: np.ndarray | None = None
+    B: np.ndarray | None = None
+    C: np.ndarray | None = None
+    gx: np.ndarray | None = None
+    gz: np.ndarray | None = None
+
+    @property
+    def rp(self) -> np.ndarray:
+        """The parameter-space residuals, concatenated (k,)."""
+        return np.concatenate([b[0] for b in self.blocks] + [np.zeros(0)])
+
+    @property
+    def cost(self) -> float:
+        """Half the weighted sum of squares; inf when the simulation did not stay finite."""
+        if not np.isfinite(self.r).all():
+            return math.inf
+        rp = self.rp
+        return 0.5 * (float(np.sum(self.r * self.r)) + float(np.sum(rp * rp)))
+
+
 class _Problem:
     """Residuals and Jacobians of one fit (internal)."""
 
@@ -232,6 +269,34 @@ class _Problem:
         self.w_hover = 1.0 / 0.2
         self.w_off = 0.0 if cfg.offset_ref is None else 1.0 / max(cfg.offset_ref[1], 1e-4)
         self.off_ref = 0.0 if cfg.offset_ref is None else cfg.offset_ref[0]
+        self.data = shooting.SegmentData.of(self.seg.u, self.seg.y, self.seg.dt)
+        # sensitivity columns of the native kernel: the segment state, then every
+        # fittable parameter (one compiled kernel for every free set)
+        self.dirs = tuple(model.THETA_INDEX[k] for k in FITTABLE)
+        self.session_cols = self._session_cols()
+        self._lag_cache: tuple | None = None
+
+    def _session_cols(self) -> list[np.ndarray]:
+        """Per session: the kernel column of each of [x0e, z] (n0 + nf,).
+
+        The kernel's columns are [x0e (N_X0), theta[FITTABLE]] and one zero
+        column past them (index n0 + len(FITTABLE)). Session 0 reads its offset
+        as ``e_offset``; session i > 0 as ``e_offset@<name>`` (z index
+        nphys + i - 1); a session's segments see no other session's offset.
+        """
+        n0 = shooting.N_X0
+        zero = n0 + len(FITTABLE)
+        k_off = n0 + FITTABLE.index("e_offset")
+        phys = [n0 + FITTABLE.index(k) for k in self.free[:self.nphys]]
+        n_extra = self.nf - self.nphys
+        out = []
+        for si in range(1 + n_extra):
+            cols = list(range(n0)) + phys
+            if si > 0:
+                cols[n0 + self.free.index("e_offset")] = zero
+            cols += [k_off if si == j + 1 else zero for j in range(n_extra)]
+            out.append(np.array(cols))
+        return out
 
     # --- parameter transforms -------------------------------------------------------
     def z_of(self, theta: np.ndarray) -> np.ndarray:
@@ -257,28 +322,43 @@ class _Problem:
         return np.where(self.is_log, np.exp(z), 1.0)
 
     # --- residuals ------------------------------------------------------------------
+    def _lag0(self, tau: float, vmin: float, vmax: float) -> tuple[np.ndarray, np.ndarray]:
+        """Motor-lag states at every segment start (nseg, 2), V, and their d/d tau_m.
+
+        Run over whole logs, so cached for the last (tau, clamp): a trial step
+        and the next Jacobian share them.
+        """
+        key = (tau, vmin, vmax)
+        if self._lag_cache is not None and self._lag_cache[0] == key:
+            return self._lag_cache[1]
+        seg = self.seg
+        lag0 = np.zeros((seg.n, 2))
+        dlag = np.zeros((seg.n, 2))
+        eps = 1e-6 * tau
+        for i, ex in enumerate(self.exps):
+            m = seg.exp == i
+            if not m.any():
+                continue
+            ks = seg.k0[m]
+            lag0[m] = xp.lag_states(ex, tau, vmin, vmax)[ks]
+            if "tau_m" in self.free:
+                hi = xp.lag_states(ex, tau + eps, vmin, vmax)[ks]
+                lo = xp.lag_states(ex, tau - eps, vmin, vmax)[ks]
+                dlag[m] = (hi - lo) / (2 * eps)
+        self._lag_cache = (key, (lag0, dlag))
+        return lag0, dlag
+
     def _x0_true(self, z: np.ndarray, x0e: np.ndarray):
         """Segment initial true states (nseg, nx) and d lag0 / d tau (nseg, 2)."""
-        seg = self.seg
         theta = self.theta_of(z)
-        x0 = np.zeros((seg.n, self.nx))
+        x0 = np.zeros((self.seg.n, self.nx))
         x0[:, :6] = x0e
         x0[:, model.State.E] += self.offsets(z)[self.seg_sess]
-        dlag = np.zeros((seg.n, 2))
+        dlag = np.zeros((self.seg.n, 2))
         if self.lag:
-            tau = theta[model.THETA_INDEX["tau_m"]]
-            vmin, vmax = theta[model.THETA_INDEX["v_min"]], theta[model.THETA_INDEX["v_max"]]
-            eps = 1e-6 * tau
-            for i, ex in enumerate(self.exps):
-                m = seg.exp == i
-                if not m.any():
-                    continue
-                ks = seg.k0[m]
-                x0[m, 6:8] = xp.lag_states(ex, tau, vmin, vmax)[ks]
-                if "tau_m" in self.free:
-                    hi = xp.lag_states(ex, tau + eps, vmin, vmax)[ks]
-                    lo = xp.lag_states(ex, tau - eps, vmin, vmax)[ks]
-                    dlag[m] = (hi - lo) / (2 * eps)
+            ti = model.THETA_INDEX
+            x0[:, 6:8], dlag = self._lag0(theta[ti["tau_m"]], theta[ti["v_min"]],
+                                          theta[ti["v_max"]])
         return x0, dlag
 
     def model_outputs(self, z: np.ndarray, x0e: np.ndarray, sens: bool):
@@ -322,9 +402,81 @@ class _Problem:
         return np.asarray(r, dtype=float), src
 
     def prior_res(self, z: np.ndarray) -> np.ndarray:
+        """Weighted residuals beside the encoder angles (hover Vs, IMU offset, prior), (k,)."""
         return self.prior_rows(z)[0]
 
+    def param_blocks(self, z: np.ndarray, jac: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Residual blocks in the parameter space: ``[(r (k,), dr/dz (k, nf))]``.
+
+        Rows that depend on the parameters alone (references, priors) enter the
+        reduced normal equations directly (:func:`_normal`); a new kind of prior
+        is one more block here. ``jac=False`` leaves the Jacobians empty.
+        """
+        rp = self.prior_res(z)
+        if not jac:
+            return [(rp, np.zeros((rp.size, 0)))]
+        # a handful of rows: central differences in z
+        jp = np.zeros((rp.size, self.nf))
+        for j in range(self.nf):
+            dz = np.zeros(self.nf)
+            dz[j] = 1e-6
+            jp[:, j] = (self.prior_res(z + dz) - self.prior_res(z - dz)) / 2e-6
+        return [(rp, jp)]
+
+    def evaluate(self, z: np.ndarray, x0e: np.ndarray, jac: bool) -> Evaluation:
+        """Residuals and, with ``jac``, the Gauss-Newton blocks at (z, x0e).
+
+        The streaming form: the native kernel folds every interval's Jacobian
+        rows into per-segment blocks over [x0e, theta[FITTABLE]]; here they are
+        mapped to [x0e, z] (the elevation offset and the motor lag through the
+        initial state, the log scale through dtheta/dz). With per-session
+        offsets each segment runs with its session's ``e_offset`` and its offset
+        column goes to that session's z. Memory O(nseg).
+        """
+        th = self.theta_of(z)
+        x0, dlag = self._x0_true(z, x0e)
+        blocks = self.param_blocks(z, jac)
+        th_run = th
+        if self.nf > self.nphys:  # one e_offset per session: one parameter set per segment
+            th_run = np.tile(th, (self.seg.n, 1))
+            th_run[:, model.THETA_INDEX["e_offset"]] = self.offsets(z)[self.seg_sess]
+        if not jac:
+            r = shooting.shoot(self.data, th_run, x0, self.w, lag=self.lag)
+            return Evaluation(r, blocks)
+        n0 = shooting.N_X0
+        nc = n0 + len(self.dirs)
+        s0 = np.zeros((self.seg.n, self.nx, nc))
+        s0[:, :n0, :n0] = np.eye(n0)
+        # the true initial elevation is the encoder's plus the offset
+        s0[:, model.State.E, n0 + FITTABLE.index("e_offset")] = 1.0
+        if self.lag:
+            s0[:, 6:8, n0 + FITTABLE.index("tau_m")] = dlag
+        r, hh, gg = shooting.shoot(self.data, th_run, x0, self.w, lag=self.lag, dirs=self.dirs,
+                                   s0=s0, sens=True)
+        scale = np.concatenate([np.ones(n0), self.dtheta_dz(z)])
+        nz = n0 + self.nf
+        hq = np.empty((self.seg.n, nz, nz))
+        gq = np.empty((self.seg.n, nz))
+        # a zero column for the z a segment does not see (another session's offset)
+        hh = np.pad(hh, ((0, 0), (0, 1), (0, 1)))
+        gg = np.pad(gg, ((0, 0), (0, 1)))
+        for si, cols in enumerate(self.session_cols):
+            m = self.seg_sess == si
+            if m.any():
+                hq[m] = hh[m][:, cols][:, :, cols]
+                gq[m] = gg[m][:, cols]
+        hq *= np.outer(scale, scale)
+        gq *= scale
+        return Evaluation(r, blocks, hq[:, :n0, :n0], hq[:, :n0, n0:], hq[:, n0:, n0:].sum(0),
+                          gq[:, :n0], gq[:, n0:].sum(0))
+
     def residuals(self, z, x0e, jac: bool):
+        """Dense residuals and, with ``jac``, the full Jacobian rows (the reference form).
+
+        Returns r (nseg, M*3), rp and with ``jac`` also jx (nseg, M*3, 6),
+        jz (nseg, M*3, nf), jp: every sensitivity stored, O(N nf) memory. The
+        solver uses :meth:`evaluate`; this form checks it and is the baseline.
+        """
         ym, ss, dlag = self.model_outputs(z, x0e, jac)
         r = (self.seg.y - ym) * self.w  # (nseg, M, 3)
         rp = self.prior_res(z)
@@ -346,12 +498,7 @@ class _Problem:
             if k == "tau_m":
                 jt[..., j] += np.einsum("smok,sk->smo", sy[..., 6:8], dlag)
         jz = -self.w[None, None, :, None] * jt * self.dtheta_dz(z)
-        # priors: a handful of rows, central differences in z
-        jp = np.zeros((rp.size, self.nf))
-        for j in range(self.nf):
-            dz = np.zeros(self.nf)
-            dz[j] = 1e-6
-            jp[:, j] = (self.prior_res(z + dz) - self.prior_res(z - dz)) / 2e-6
+        jp = np.vstack([j for _, j in self.param_blocks(z)])
         ns, m = r.shape[0], r.shape[1] * 3
         return (r.reshape(ns, m), rp, jx.reshape(ns, m, 6), jz.reshape(ns, m, self.nf), jp)
 
@@ -361,17 +508,28 @@ def _nanmean(a: np.ndarray) -> float:
     return float(a.mean()) if a.size else float("nan")
 
 
-def _cost(r, rp) -> float:
-    return 0.5 * (float(np.sum(r * r)) + float(np.sum(rp * rp)))
-
-
-def _normal(r, rp, jx, jz, jp):
+def _normal_dense(r, rp, jx, jz, jp):
+    """Normal-equation blocks from the dense Jacobian rows of :meth:`_Problem.residuals`."""
     A = np.einsum("sij,sik->sjk", jx, jx)
     B = np.einsum("sij,sik->sjk", jx, jz)
     C = np.einsum("sij,sik->jk", jz, jz) + jp.T @ jp
     gx = np.einsum("sij,si->sj", jx, r)
     gz = np.einsum("sij,si->j", jz, r) + jp.T @ rp
     return A, B, C, gx, gz
+
+
+def _normal(ev: Evaluation):
+    """The normal equations' blocks ``(A, B, C, gx, gz)`` of an evaluation with Jacobians.
+
+    A (nseg, 6, 6), B (nseg, 6, nf), gx (nseg, 6) per segment; C (nf, nf) and
+    gz (nf,) shared, with every parameter-space block ``(r, J)`` added as
+    ``J'J`` and ``J'r``.
+    """
+    C, gz = ev.C.copy(), ev.gz.copy()
+    for r, j in ev.blocks:
+        C += j.T @ j
+        gz += j.T @ r
+    return ev.A, ev.B, C, ev.gx, gz
 
 
 def _schur(A, B, C, lam_x=None, lam_z=None):
@@ -390,52 +548,126 @@ def _schur(A, B, C, lam_x=None, lam_z=None):
 CHI2_TOL = 0.01
 
 
-def _lm(prob: _Problem, z, x0e, say, abs_tol: float = 0.0
-        ) -> tuple[np.ndarray, np.ndarray, int, bool]:
+def _step(A, B, C, gx, gz, lam, free):
+    """The damped Gauss-Newton step over [x0e, z] with the z outside ``free`` held (dz = 0).
+
+    Marquardt damping ``lam * diag`` on every block; the segment states are
+    eliminated by the Schur complement (O(nseg) small solves). Returns dz (nf,)
+    and the per-segment ``A^-1 gx`` (nseg, 6) and ``A^-1 B`` (nseg, 6, nf) that
+    give ``dx = -(A^-1 gx + A^-1 B dz)``.
+    """
+    dA = np.maximum(np.einsum("sii->si", A), 1e-12)
+    dC = np.maximum(np.diag(C), 1e-12)
+    S, ainv_b, Al, _ = _schur(A, B, C, lam * dA[:, :, None] * np.eye(A.shape[1]),
+                              lam * np.diag(dC))
+    ainv_g = np.linalg.solve(Al, gx[..., None])[..., 0]
+    rhs = gz - np.einsum("sji,sj->i", B, ainv_g)
+    dz = np.zeros(gz.size)
+    Sf = S[np.ix_(free, free)]
+    try:
+        dz[free] = -np.linalg.solve(Sf, rhs[free])
+    except np.linalg.LinAlgError:
+        dz[free] = -np.linalg.lstsq(Sf, rhs[free], rcond=None)[0]
+    return dz, ainv_g, ainv_b
+
+
+def _model_decrease(A, B, C, gx, gz, dx, dz) -> float:
+    """Decrease of the Gauss-Newton model ``-(g'h + h'Hh / 2)`` along h = (dx, dz)."""
+    hh = (np.einsum("si,sij,sj->", dx, A, dx) + 2.0 * np.einsum("si,sij,j->", dx, B, dz)
+          + dz @ C @ dz)
+    return -float(np.sum(gx * dx) + gz @ dz) - 0.5 * float(hh)
+
+
+def _lm(prob: _Problem, z, x0e, say, lam: float = 1e-3, abs_tol: float = 0.0):
+    """Levenberg-Marquardt from (z, x0e) within the bounds of z, damping ``lam`` at first.
+
+    Returns (z, x0e, iterations, converged, the evaluation with Jacobians at
+    the end point, the last damping). A parameter on a bound whose step points
+    out of the box is held there for that step (an active set, so the step is
+    the model's minimizer on the face, not a clipped one). The damping follows
+    the gain ratio of actual to predicted decrease (Nielsen's rule, Madsen,
+    Nielsen & Tingleff 2004, eq. 3.16). Converged: the last step gained less
+    than ``ftol`` (relative) or less than ``abs_tol`` (absolute: with calibrated
+    weights, :data:`CHI2_TOL`), or the next one is predicted to.
+    """
     cfg = prob.cfg
-    r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
-    cost = _cost(r, rp)
-    lam = 1e-3
+    ev = prob.evaluate(z, x0e, True)
+    cost = ev.cost
+    nu = 2.0
     converged = False
     it = 0
+    span = prob.zhi - prob.zlo
     for it in range(1, cfg.max_iter + 1):
-        A, B, C, gx, gz = _normal(r, rp, jx, jz, jp)
-        dA = np.maximum(np.einsum("sii->si", A), 1e-12)
-        dC = np.maximum(np.diag(C), 1e-12)
+        A, B, C, gx, gz = _normal(ev)
+        first = True
         while True:
-            lx = lam * dA[:, :, None] * np.eye(6)
-            S, ainv_b, Al, _ = _schur(A, B, C, lx, lam * np.diag(dC))
-            ainv_g = np.linalg.solve(Al, gx[..., None])[..., 0]
-            rhs = gz - np.einsum("sji,sj->i", B, ainv_g)
-            try:
-                dz = -np.linalg.solve(S, rhs)
-            except np.linalg.LinAlgError:
-                dz = -np.linalg.lstsq(S, rhs, rcond=None)[0]
-            dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
+            free = np.ones(prob.nf, dtype=bool)
+            for _ in range(prob.nf):
+                dz, ainv_g, ainv_b = _step(A, B, C, gx, gz, lam, free)
+                out = ((z <= prob.zlo + 1e-12 * span) & (dz < 0)) | \
+                      ((z >= prob.zhi - 1e-12 * span) & (dz > 0))
+                if not (out & free).any():
+                    break
+                free &= ~out
             z_new = np.clip(z + dz, prob.zlo, prob.zhi)
+            clipped = not np.array_equal(z_new, z + dz)
+            dz = z_new - z
+            # the segment states' best response to the step actually taken
+            dx = -(ainv_g + np.einsum("sij,j->si", ainv_b, dz))
             x_new = x0e + dx
-            r2, rp2 = prob.residuals(z_new, x_new, False)
-            c2 = _cost(r2, rp2) if np.isfinite(r2).all() else math.inf
-            if c2 < cost:
-                lam = max(lam / 3.0, 1e-9)
+            pred = _model_decrease(A, B, C, gx, gz, dx, dz)
+            if first and not clipped and lam < 1e-2 and pred < cfg.ftol * cost:
+                # the (mildly damped) model has no gain left above the tolerance:
+                # this point is the minimum, and its Jacobian is at hand
+                return z, x0e, it - 1, True, ev, lam
+            first = False
+            trial = prob.evaluate(z_new, x_new, False)
+            c2 = trial.cost
+            if c2 < cost and pred > 0:
+                rho = (cost - c2) / pred
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+                nu = 2.0
                 break
-            lam *= 4.0
+            lam *= nu
+            nu *= 2.0
             if lam > 1e8:
-                return z, x0e, it, True  # no descent direction left: a minimum
+                return z, x0e, it, True, ev, lam  # no descent direction left: a minimum
         rel = (cost - c2) / max(cost, 1e-300)
         small = cost - c2 < abs_tol
         z, x0e, cost = z_new, x_new, c2
         say(f"  iteration {it:2d}: cost {cost:.6g}, lambda {lam:.1e}")
-        r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
+        ev = prob.evaluate(z, x0e, True)
         if rel < cfg.ftol or small or np.max(np.abs(dz)) < 1e-10:
             converged = True
             break
-    return z, x0e, it, converged
+    return z, x0e, it, converged, ev, lam
 
 
-def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = None) -> Solution:
+def _warm_states(prob: _Problem, warm: Solution | None) -> np.ndarray:
+    """Segment states to start from: a previous solution's where a segment starts at the
+    same sample of the same log (same measurement there), else the data's guess."""
+    x0e = prob.seg.x0_guess.copy()
+    if warm is None:
+        return x0e
+    old = warm.segments
+    at = {(int(e), int(k)): i for i, (e, k) in enumerate(zip(old.exp, old.k0, strict=True))}
+    for i, (e, k) in enumerate(zip(prob.seg.exp, prob.seg.k0, strict=True)):
+        j = at.get((int(e), int(k)))
+        if j is not None and np.array_equal(old.y[j, 0], prob.seg.y[i, 0]):
+            x0e[i] = warm.x0[j, :6]
+            # the solution keeps true states: back to encoder ones with the segment's offset
+            sess = str(prob.exps[int(e)].meta.get("session", ""))
+            x0e[i, model.State.E] -= warm.session_offsets.get(sess, warm.params.e_offset)
+    return x0e
+
+
+def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = None, *,
+          warm: Solution | None = None) -> Solution:
     """Fit the free parameters of ``base`` to the experiments.
 
+    ``warm``: a previous solution on the same experiments; its segment states
+    start the segments that begin where its own did (a refit with other free
+    parameters then starts at the previous optimum).
     Raises ConfigError for an impossible request (unknown parameter, bounds,
     no usable data) and SolverError when the fit produces non-finite values.
     """
@@ -448,22 +680,24 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         if seg_s >= cfg.segment_s:
             continue
         say(f"warm start on {seg_s} s segments")
-        pre = solve(base, exps, replace(cfg, segment_s=seg_s, warm_segments=(), reweight=0,
-                                        max_iter=min(cfg.max_iter, 30)))
-        base = base.with_(**{k: getattr(pre.params, k) for k in cfg.free})
-        cfg = replace(cfg, start=cfg.start | pre.start_extra())
+        warm = solve(base, exps, replace(cfg, segment_s=seg_s, warm_segments=(), reweight=0,
+                                         max_iter=min(cfg.max_iter, 30)), warm=warm)
+        base = base.with_(**{k: getattr(warm.params, k) for k in cfg.free})
+        cfg = replace(cfg, start=cfg.start | warm.start_extra())
     prob = _Problem(base, exps, cfg)
     say(f"fitting {prob.nf} parameters {list(prob.free)} on {prob.seg.n} segments of "
         f"{cfg.segment_s} s from {len(exps)} log(s), {prob.hover.shape[0]} hover points")
     z = prob.z_of(prob.theta0)
-    x0e = prob.seg.x0_guess.copy()
-    iters, conv = 0, False
+    x0e = _warm_states(prob, warm)
+    iters, conv, lam = 0, False, 1e-3
     kappa = np.ones(3)
     for stage in range(1 + max(cfg.reweight, 0)):
         calibrated = stage > 0 and cfg.effective_samples
-        z, x0e, it, conv = _lm(prob, z, x0e, say, CHI2_TOL if calibrated else 0.0)
+        # a re-weighted stage starts next to the last minimum: with its damping
+        z, x0e, it, conv, ev, lam = _lm(prob, z, x0e, say, lam,
+                                        CHI2_TOL if calibrated else 0.0)
         iters += it
-        r, rp = prob.residuals(z, x0e, False)
+        r = ev.r
         if not (np.isfinite(r).all() and np.isfinite(z).all()):
             raise SolverError("identification diverged (non-finite residuals)", status="nan")
         if stage == max(cfg.reweight, 0):
@@ -482,9 +716,11 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         say(f"stage {stage + 1}: residual scales [{scales}] rad, "
             f"hover {1 / prob.w_hover:.3g} V, samples per independent one "
             f"[{', '.join(f'{k:.0f}' for k in kappa)}]")
-    r, rp, jx, jz, jp = prob.residuals(z, x0e, True)
-    A, B, C, _, _ = _normal(r, rp, jx, jz, jp)
+    # the information matrix at the end point: the last stage's own evaluation
+    A, B, C, _, _ = _normal(ev)
+    jp = np.vstack([j for _, j in ev.blocks])
     S, _, _, _ = _schur(A, B, C)
+    r, rp = ev.r.reshape(ev.r.shape[0], -1), ev.rp
     th = prob.theta_of(z)
     if not (np.all(np.isfinite(S)) and np.all(np.isfinite(r)) and np.all(np.isfinite(th))):
         raise SolverError("the fit diverged (non-finite residuals or information matrix); "
