@@ -208,5 +208,6 @@ def test_travel_mapped_as_pitch_is_not_blamed_on_degrees(log_file, tmp_path, cap
     text = capsys.readouterr().out
     assert rc == 1
     assert "row 4 mapped as 'p' does not look like pitch" in text and "set p = 6" in text
-    assert "looks like degrees" in text and "is another signal: see the advice" in text
+    # the reader itself points at the row map, not at the unit
+    assert "looks like degrees" not in text and "check the [signals] row map" in text
     assert text.index("advice:") < text.index("problem:")
