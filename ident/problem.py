@@ -226,6 +226,12 @@ class _Problem:
                 start[k] = float(np.clip(start[k], lo[i], hi[i]))
         self.base = base.with_(**{k: float(v) for k, v in start.items()})
         self.theta0 = model.theta_of(self.base)
+        # The fit runs without the mechanical stops (hw.model.stop_accel): the samples
+        # on the table are cut (ident.experiment.REST_MARGIN), and while e_offset is
+        # still far from its value a stop in true elevation would act inside the
+        # logged range and trap the solver in a wrong basin. The result keeps the
+        # base's stops (they are geometry, not fitted).
+        self.theta0[model.THETA_INDEX["k_stop"]] = 0.0
         for k, a, b in zip(self.free, lo, hi, strict=True):
             v = start[k]
             if not (a <= v <= b):
@@ -726,7 +732,8 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
         raise SolverError("the fit diverged (non-finite residuals or information matrix); "
                           "fix some parameters (--free) or give a better start", "diverged")
     try:
-        params = model.params_from_theta(th, base).with_(name=f"{base.name}-fit")
+        params = model.params_from_theta(th, base).with_(name=f"{base.name}-fit",
+                                                          k_stop=base.k_stop)
     except ConfigError as exc:
         weak = pri.weakest(S, prob.free)
         raise SolverError(f"the fit ran to unphysical parameters ({exc}); the logs do not "

@@ -58,13 +58,16 @@ class ExcitationFlight:
 
     dt = sim.PLANT_DT
 
-    def __init__(self, duration: float, seed: int, vs_hover: float = 8.0):
+    def __init__(self, duration: float, seed: int, vs_hover: float = 8.0,
+                 e_start: float = 0.0):
         rng = np.random.default_rng(seed)
         self.t = np.arange(int(round(duration / self.dt)) + 1) * self.dt
         self.ex_vs = _multisine(self.t, rng, 0.1, 4.0, 12, 0.6)
         self.ex_vd = _multisine(self.t, rng, 0.1, 5.0, 14, 0.8)
         steps = rng.uniform(-0.25, 0.25, int(duration // 4) + 2)
-        self.e_ref = steps[(self.t // 4).astype(int)]
+        # elevation steps about the reading at the start (the loop sees the encoder):
+        # the flight stays clear of the table and the upper stop
+        self.e_ref = e_start + steps[(self.t // 4).astype(int)]
         travel = rng.uniform(-0.6, 0.6, int(duration // 6) + 2)
         self.lam_ref = travel[(self.t // 6).astype(int)]
         self.vs_hover = vs_hover
@@ -89,7 +92,7 @@ def make_log(params: RigParams | None = None, *, duration: float = 30.0, seed: i
     encoder noise added to p, e, lambda, rad (0 = noise-free).
     """
     params = params or synthetic_rig()
-    ctl = ExcitationFlight(duration, seed)
+    ctl = ExcitationFlight(duration, seed, e_start=-params.e_offset)
     cfg = sim.RunConfig(duration=duration, e0=-params.e_offset, seed=seed,
                         name=f"synthetic-{seed}")
     log = sim.run(params, ctl, cfg)
