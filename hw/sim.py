@@ -54,6 +54,11 @@ class LinearLaw:
 
     z+ = A z + B w,  [Vs, Vd] = C z + D w + v0,  w = [meas (6); r (4)].
     Shapes: A (nz, nz), B (nz, 10), C (2, nz), D (2, 10), v0 (2,). nz may be 0.
+
+    Optional, applied by both loops: ``ref_shape(r, meas, ref_env) -> r`` replaces
+    the reference before the law sees it (a module-level function that works on
+    numpy and CasADi alike, e.g. :func:`mpc.envelope.shape_reference`), and
+    ``v_limits`` = (v_min, v_max) clamps each commanded motor voltage.
     """
 
     A: np.ndarray
@@ -61,6 +66,9 @@ class LinearLaw:
     C: np.ndarray
     D: np.ndarray
     v0: np.ndarray
+    ref_shape: object = None
+    ref_env: np.ndarray | None = None
+    v_limits: tuple[float, float] | None = None
 
 
 @runtime_checkable
@@ -181,8 +189,9 @@ def _native_meas() -> NativeFunction:
 
 
 @cache
-def _native_loop(motor_lag: bool, nz: int, div: int, m: int) -> NativeFunction:
-    return NativeFunction(_loop_function(motor_lag, nz, div, m))
+def _native_loop(motor_lag: bool, nz: int, div: int, m: int, shape=None,
+                 n_env: int = 0, clamped: bool = False) -> NativeFunction:
+    return NativeFunction(_loop_function(motor_lag, nz, div, m, shape, n_env, clamped))
 
 
 #: Controller periods per native call of the compiled loop: large enough that
@@ -191,12 +200,14 @@ def _native_loop(motor_lag: bool, nz: int, div: int, m: int) -> NativeFunction:
 LOOP_CHUNK = 25
 
 
-def _loop_function(motor_lag: bool, nz: int, div: int, m: int) -> ca.Function:
+def _loop_function(motor_lag: bool, nz: int, div: int, m: int, shape=None, n_env: int = 0,
+                   clamped: bool = False) -> ca.Function:
     """``m`` controller periods of the closed loop: each a controller update,
     then ``div`` plant steps with the command held.
 
     Inputs: x (nx), zf (6, rate-filter states), zc (nz), r (4 m), d (3 m),
-    theta, h, a, wc and the law's A, B, C, D (column-major, flattened), v0.
+    theta, h, a, wc and the law's A, B, C, D (column-major, flattened), v0,
+    the reference envelope (n_env, used by ``shape``) and the clamp (2,).
     Outputs: x+, zf+, zc+, u (2 m, the commands) and the trajectory
     (m div (nx + 6)): true state and measurement at each plant step before it.
     """
@@ -213,27 +224,34 @@ def _loop_function(motor_lag: bool, nz: int, div: int, m: int) -> ca.Function:
     C = ca.SX.sym("C", 2 * nz)
     D = ca.SX.sym("D", 2 * 10)
     v0 = ca.SX.sym("v0", 2)
+    env = ca.SX.sym("env", n_env)
+    vlim = ca.SX.sym("vlim", 2)
     Am, Bm = ca.reshape(A, nz, nz), ca.reshape(B, nz, 10)
     Cm, Dm = ca.reshape(C, 2, nz), ca.reshape(D, 2, 10)
     f = model.dynamics(motor_lag)
     x, zf, zc, traj, us = x0, zf0, zc0, [], []
     for j in range(m):
         meas, _ = _meas_expr(x[:6], zf, th, a, wc)
-        w = ca.vertcat(meas, r[4 * j:4 * j + 4])
+        rj = r[4 * j:4 * j + 4]
+        if shape is not None:
+            rj = shape(rj, meas, env)
+        w = ca.vertcat(meas, rj)
         v = Dm @ w + v0
         if nz:
             v = v + Cm @ zc
             zc = Am @ zc + Bm @ w
         vf, vb = model.vs_vd_to_vf_vb(v[0], v[1])
         u = ca.vertcat(vf, vb)
+        if clamped:
+            u = model.clamp(u, vlim[0], vlim[1])
         us.append(u)
         dj = d[3 * j:3 * j + 3]
         for _ in range(div):
             meas_k, zf = _meas_expr(x[:6], zf, th, a, wc)
             traj += [x, meas_k]
             x = model.rk4_expr(f, x, u, th, dj, h)
-    return ca.Function(f"heli_loop_{int(motor_lag)}_{nz}_{div}_{m}",
-                       [x0, zf0, zc0, r, d, th, h, a, wc, A, B, C, D, v0],
+    return ca.Function(f"heli_loop_{int(motor_lag)}_{nz}_{div}_{m}_{n_env}_{int(clamped)}",
+                       [x0, zf0, zc0, r, d, th, h, a, wc, A, B, C, D, v0, env, vlim],
                        [x, zf, zc, ca.vertcat(*us), ca.vertcat(*traj)])
 
 
@@ -369,14 +387,17 @@ def _run_compiled(plant, law: LinearLaw, div, x0, refs, dist, lag):
     for m in (LOOP_CHUNK, 1):
         if periods - j < m:
             continue
-        nf = _native_loop(lag, nz, div, m)
-        (xb, zfb, zcb, rb, db, thb, hb, ab, wcb, Ab, Bb, Cb, Db, v0b) = nf.inputs
+        env = np.zeros(0) if law.ref_shape is None else np.asarray(law.ref_env, float)
+        nf = _native_loop(lag, nz, div, m, law.ref_shape, env.size, law.v_limits is not None)
+        (xb, zfb, zcb, rb, db, thb, hb, ab, wcb, Ab, Bb, Cb, Db, v0b, envb, vlb) = nf.inputs
         ox, ozf, ozc, ou, otraj = nf.outputs
         thb[:] = model.theta_of(plant)
         hb[0], ab[0], wcb[0] = PLANT_DT, a, wc
         for buf, mat in ((Ab, law.A), (Bb, law.B), (Cb, law.C), (Db, law.D)):
             buf[:] = np.asarray(mat, float).reshape(-1, order="F")
         v0b[:] = law.v0
+        envb[:] = env
+        vlb[:] = law.v_limits if law.v_limits is not None else (0.0, 0.0)
         xb[:], zfb[:], zcb[:] = state
         ks = np.arange(m) * div
         while periods - j >= m:

@@ -10,13 +10,16 @@ Vs0 back before converting to motor voltages, as on the rig:
 * :class:`LQRI`: LQR with integral action (eq. 20, 40).
 
 Each exposes :meth:`linear_law` so the simulator can run it compiled, and
-:meth:`step` (same matrices) for any other loop.
+:meth:`step` (same matrices) for any other loop. Both shape the reference to
+the design's envelope first (:mod:`mpc.envelope`) and clamp each motor
+command to the design's voltage limits; :meth:`step` also holds a safe
+output through bad samples (:mod:`mpc.guard`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import control
 import numpy as np
@@ -28,6 +31,8 @@ from hw.model import vs_vd_to_vf_vb
 from hw.params import RigParams
 from hw.references import Ref
 from hw.sim import PLANT_DT, LinearLaw, Meas
+from mpc.envelope import envelope_of, shape_reference
+from mpc.guard import OutputHold, sample_ok
 
 #: Weights of the report, section 3.2 and 3.3.
 Q_REPORT = np.diag([100.0, 1.0, 40.0])
@@ -72,19 +77,31 @@ class _LinearController:
     dt: float = PLANT_DT
     law: LinearLaw
 
+    def _guard(self, design: RigParams, law: LinearLaw) -> None:
+        """Attach the envelope, the clamp and the bad-sample hold of ``design`` to ``law``."""
+        self.envelope = envelope_of(design)
+        self.law = replace(law, ref_shape=shape_reference, ref_env=self.envelope.as_vector(),
+                           v_limits=(design.v_min, design.v_max))
+        self._hold = OutputHold(design.Vs0, design.v_min, design.v_max)
+        self.reset()
+
     def reset(self) -> None:
         self._z = np.zeros(self.law.A.shape[0])
+        self._hold.reset()
 
     def linear_law(self) -> LinearLaw:
         return self.law
 
     def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
-        w = np.concatenate([x_hat, r])
+        x_hat, r = np.asarray(x_hat, dtype=float), np.asarray(r, dtype=float)
+        if not sample_ok(x_hat, r):
+            return self._hold.bad(t)  # no integrator update on a bad sample
+        w = np.concatenate([x_hat, shape_reference(r, x_hat, self.law.ref_env)])
         v = self.law.D @ w + self.law.v0
         if self._z.size:
             v = v + self.law.C @ self._z
             self._z = self.law.A @ self._z + self.law.B @ w
-        return _law_to_uv(v)
+        return self._hold.good(t, _law_to_uv(v))
 
     def vs_vd(self, x_hat: np.ndarray, r: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
         """[Vs, Vd] for a state, reference and controller state (no side effects)."""
@@ -124,9 +141,8 @@ class PDPitch(_LinearController):
                   (0, Meas.E, -self.k_ep), (0, Meas.E_DOT, -self.k_ed),
                   (0, R_OFF + Ref.E, self.k_ep)])
         b = _sel([(0, R_OFF + Ref.E, dt), (0, Meas.E, -dt)], (1, 10))
-        self.law = LinearLaw(A=np.eye(1), B=b, C=np.array([[self.k_ei], [0.0]]), D=d,
-                             v0=np.array([design.Vs0, 0.0]))
-        self.reset()
+        self._guard(design, LinearLaw(A=np.eye(1), B=b, C=np.array([[self.k_ei], [0.0]]), D=d,
+                                      v0=np.array([design.Vs0, 0.0])))
 
 
 @dataclass(frozen=True)
@@ -195,9 +211,8 @@ class LQR(_LinearController):
         d = np.zeros((2, 10))
         d[:, list(_X3)] = -self.design.K
         d[:, list(_R2)] = self.design.F
-        self.law = LinearLaw(A=np.zeros((0, 0)), B=np.zeros((0, 10)), C=np.zeros((2, 0)),
-                             D=d, v0=np.array([design.Vs0, 0.0]))
-        self.reset()
+        self._guard(design, LinearLaw(A=np.zeros((0, 0)), B=np.zeros((0, 10)),
+                                      C=np.zeros((2, 0)), D=d, v0=np.array([design.Vs0, 0.0])))
 
 
 class LQRI(_LinearController):
@@ -214,5 +229,5 @@ class LQRI(_LinearController):
         b = np.zeros((2, 10))
         b[0, Meas.P], b[0, _R2[0]] = dt, -dt
         b[1, Meas.E_DOT], b[1, _R2[1]] = dt, -dt
-        self.law = LinearLaw(A=np.eye(2), B=b, C=-k2, D=d, v0=np.array([design.Vs0, 0.0]))
-        self.reset()
+        self._guard(design, LinearLaw(A=np.eye(2), B=b, C=-k2, D=d,
+                                      v0=np.array([design.Vs0, 0.0])))

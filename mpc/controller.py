@@ -7,7 +7,11 @@ solver status is read every step. On a failed or capped solve the step
 falls back, in order, to the previous plan shifted to the current time
 (while it still covers it), then to the LQR input u = u_ref - K dz_0 (the
 K of :func:`mpc.design.build`, the law the unconstrained MPC reproduces),
-clamped to the motor limits; with no usable state, to the hover voltages. Every step
+clamped to the motor limits; with no usable state, to the hover voltages. A
+plan that predicts the rig beyond its stops (a soft-limit violation larger
+than the room between the soft limit and the stop) counts as a failed solve
+(:attr:`Cause.DIVERGED`). The reference is shaped to the design's envelope
+first (:mod:`mpc.envelope`). Every step
 is timed (update + solve + read) and every fallback is counted by cause;
 :meth:`MpcController.stats` returns them. :meth:`step` never raises.
 
@@ -29,6 +33,8 @@ import numpy as np
 from hw.params import RigParams
 from hw.sim import Meas
 from mpc.design import MODE_STATES, Mode, MpcConfig, build
+from mpc.envelope import envelope_of, shape_reference
+from mpc.guard import sample_ok
 from mpc.qp import MAX_ITER, SOLVED, SOLVED_INACCURATE, CondensedQp
 
 DEADLINE = 0.002  # s, one loop period
@@ -52,6 +58,7 @@ class Cause(IntEnum):
     NONFINITE = 3  # solution with NaN/inf
     EXCEPTION = 4  # anything raised inside the step
     BAD_INPUT = 5  # non-finite or malformed state estimate or reference
+    DIVERGED = 6  # the plan predicts pitch or elevation beyond the rig's stops
 
 
 @dataclass(frozen=True)
@@ -134,6 +141,9 @@ class MpcController:
         self._soft = self.qp.soft_rows
         self._nc = lay.nc
         self._pi = np.zeros(lay.n_pi)
+        self.envelope = envelope_of(design)
+        self._env = self.envelope.as_vector()
+        self._diverge = divergence_limits(design, self.cfg)
         self.reset()
 
     # -- protocol ------------------------------------------------------------------
@@ -194,11 +204,13 @@ class MpcController:
     def _step(self, t, x_hat, r):
         pr, lay = self.pred, self.qp.layout
         x_hat, r = np.asarray(x_hat, float), np.asarray(r, float)
-        # x.x is finite iff every entry is (one reduction instead of two np.all)
-        if x_hat.shape != (6,) or r.shape != (4,) or not math.isfinite(
-                float(x_hat @ x_hat + r @ r)):
+        if not sample_ok(x_hat, r):
             # never feed garbage to the solver (it would poison the warm start)
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
+        r_in = r
+        r = shape_reference(r_in, x_hat, self._env)
+        # a shaped reference is not the one asked for: do not integrate its error
+        shaped = bool(np.any(r[self._ch] != r_in[self._ch]))
         dz, z_ref, u_ref, r_t, x = self._deviation(x_hat, r)
         pi = self._fill(dz, z_ref, u_ref, x_hat)
         if self._cold:
@@ -212,6 +224,8 @@ class MpcController:
             cause = Cause.MAX_ITER if status == MAX_ITER else Cause.STATUS
         elif not math.isfinite(float(sol @ sol)):
             cause = Cause.NONFINITE
+        elif self._diverging(pi[lay.pi_e0]):
+            cause = Cause.DIVERGED
         if cause == Cause.NONE:
             self._plan = self.qp.inputs(dz) + u_ref
             self._plan_t = t
@@ -226,7 +240,7 @@ class MpcController:
         if not math.isfinite(float(v[0] + v[1])):
             return (*self._plan_or_hover(t), Cause.NONFINITE, self.qp.iters)
         # conditional integration (anti-windup), eq. (20) by forward Euler otherwise
-        frozen = src != Source.QP or self._on_clamp(v) or self._soft_active()
+        frozen = src != Source.QP or shaped or self._on_clamp(v) or self._soft_active()
         if not frozen:
             self.gamma = self.gamma + self.dt * (x[self._trk] - r_t)
         return v, src, cause, self.qp.iters
@@ -245,6 +259,17 @@ class MpcController:
         lo, hi = self.pred.v_min + 1e-3, self.pred.v_max - 1e-3
         vf, vb = float(v[0]), float(v[1])
         return vf <= lo or vb <= lo or vf >= hi or vb >= hi
+
+    def _diverging(self, e0: float) -> bool:
+        """The plan's largest soft-limit violations reach the rig's stops.
+
+        e0: the true elevation now, rad. An arm that already lies outside the
+        elevation limits (at rest on the table) may be predicted there.
+        """
+        sp, se = self.qp.slack()
+        lim = self.cfg.e_limits
+        now = 0.0 if lim is None else max(lim[0] - e0, e0 - lim[1], 0.0)
+        return sp > self._diverge[0] or se > self._diverge[1] + now
 
     def _soft_active(self) -> bool:
         """A soft limit binding anywhere in the plan (its multiplier is nonzero)."""
@@ -279,3 +304,16 @@ class MpcController:
         self.qp.solve(self._fill(dz, z_ref, u_ref, x_hat))
         return self.qp.inputs(dz)[0] + u_ref, u_ref - self.pred.K @ dz
 
+
+
+def divergence_limits(design: RigParams, cfg: MpcConfig) -> tuple[float, float]:
+    """Soft-limit violations (pitch, elevation), rad, at which a plan reaches the stops.
+
+    Pitch: p_stop - p_max. Elevation: the smaller room between the soft
+    elevation limits and the stops (inf without elevation limits).
+    """
+    dp = design.p_stop - cfg.p_max
+    if cfg.e_limits is None:
+        return dp, math.inf
+    de = min(cfg.e_limits[0] - design.e_stop_low, design.e_stop_high - cfg.e_limits[1])
+    return dp, max(de, 0.0)

@@ -6,7 +6,8 @@ lambda'' = K3 p (eq. 23a, K3 = Kf Vs0 l_h / J_lambda). Two controllers use it:
 * :class:`TravelLQR`: the report's LQR+I pitch/elevation-rate loop (eq. 20)
   inside a travel outer loop, a PD placing the travel poles at a double
   pole -omega on lambda'' = K3 p_c (the inner loop taken as fast), its pitch
-  command saturated at the pitch limit;
+  command saturated at the pitch limit (the reference shaped to the design's
+  envelope first, :mod:`mpc.envelope`; bad samples held by the inner loop);
 * :func:`travel_mpc`: the MPC in :attr:`~mpc.design.Mode.TRAVEL`, which
   predicts travel, pitch and elevation together and keeps pitch inside its
   soft limit by itself.
@@ -23,6 +24,8 @@ from hw.sim import PLANT_DT, Meas
 from mpc.baseline import LQRI
 from mpc.controller import MpcController
 from mpc.design import Mode, MpcConfig
+from mpc.envelope import envelope_of, shape_reference
+from mpc.guard import sample_ok
 
 
 class TravelLQR:
@@ -52,6 +55,7 @@ class TravelLQR:
         k3 = design.K3
         self.k_lp, self.k_ld = omega**2 / k3, 2.0 * zeta * omega / k3
         self.p_lim = p_lim
+        self.envelope = envelope_of(design)
         self.reset()
 
     def reset(self) -> None:
@@ -64,8 +68,11 @@ class TravelLQR:
         return float(np.clip(pc, -self.p_lim, self.p_lim))
 
     def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
-        r_in = np.array(r, dtype=float)
-        r_in[Ref.P] = self.pitch_command(x_hat, r)
+        x_hat, r = np.asarray(x_hat, dtype=float), np.asarray(r, dtype=float)
+        if not sample_ok(x_hat, r):
+            return self.inner.step(t, x_hat, r)  # the inner loop holds its output
+        r_in = shape_reference(r, x_hat, self.envelope)
+        r_in[Ref.P] = self.pitch_command(x_hat, r_in)
         return self.inner.step(t, x_hat, r_in)
 
 

@@ -192,7 +192,8 @@ def test_constraints_active_mpc_beats_lqri(report):
     mpc = MpcController(report, MpcConfig(p_max=0.5))
     m = sim.run(report, mpc, cfg)
     q = sim.run(report, LQRI(report), cfg)
-    assert q.signals["Vb"].max() > report.v_max  # the LQR asks beyond the clamp
+    # the LQR runs into the clamp (its commands are clamped to the motor limits)
+    assert q.signals["Vb"].max() == report.v_max
     assert _iae(m, "x_p", "p_ref") < _iae(q, "x_p", "p_ref")
     # soft margin 0.01 rad: intersample and model error of the nonlinear plant
     assert np.max(np.abs(m.signals["x_p"])) < 0.5 + 0.01
@@ -225,4 +226,6 @@ def test_soft_elevation_limit_holds(report):
     q = sim.run(report, LQRI(report), cfg)
     # soft margin 0.01 rad, as for pitch
     assert np.max(m.signals["x_e"]) < 0.45 + 0.01
-    assert np.max(q.signals["x_e"]) > 0.45 + 0.1
+    # the LQR+I has no elevation limit of its own, but its reference is shaped to
+    # the rig's envelope (mpc.envelope): it stays off the upper stop too
+    assert np.max(q.signals["x_e"]) < report.e_stop_high
