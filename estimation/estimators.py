@@ -7,9 +7,17 @@ the last period, apply the rig's per-motor clamp, turn it into the model's
 [Vs_tilde, Vd] with the design's Vs0, and return the estimate in encoder
 coordinates (e_enc = e - e_offset of the design). None of them reads the
 encoder measurement.
+
+Bad samples (NaN or inf) never enter their state: a non-finite command is
+taken as the hover voltages (what the loop sends the motors instead,
+:func:`model_input`), and a non-finite IMU entry is left out like a missing
+one, so each estimate stays finite through a burst of them and converges
+back once good samples return.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -28,12 +36,31 @@ def model_input(u_cmd: np.ndarray, design: RigParams) -> np.ndarray:
     """[Vs_tilde, Vd] (2,) V of the linear model from the commanded [Vf, Vb] (2,) V.
 
     Each motor voltage is clamped to [v_min, v_max] first, as the rig's
-    amplifier does before the motors see it.
+    amplifier does before the motors see it. A command with a non-finite
+    entry gives [0, 0], the hover voltages the loop runner sends instead
+    (:func:`hw.sim.run_loop`).
     """
     lo, hi = design.v_min, design.v_max
-    vf = min(max(float(u_cmd[0]), lo), hi)
-    vb = min(max(float(u_cmd[1]), lo), hi)
+    vf, vb = float(u_cmd[0]), float(u_cmd[1])
+    if not math.isfinite(vf + vb):
+        return np.zeros(2)
+    vf = min(max(vf, lo), hi)
+    vb = min(max(vb, lo), hi)
     return np.array([vf + vb - design.Vs0, vb - vf])
+
+
+def clean_imu(raw):
+    """The raw IMU reading (6,) with each non-finite entry replaced by NaN (missing).
+
+    An infinite accelerometer reading would otherwise pass the conversion as
+    a finite but wrong angle (atan2 of an infinity); None stays None.
+    """
+    if raw is None:
+        return None
+    raw = np.asarray(raw, dtype=float)
+    if math.isfinite(float(np.sum(raw))):
+        return raw
+    return np.where(np.isfinite(raw), raw, np.nan)
 
 
 class KalmanEstimator:
@@ -66,6 +93,7 @@ class KalmanEstimator:
 
     def step(self, t: float, u: np.ndarray, meas: np.ndarray, imu) -> np.ndarray:
         w = model_input(u, self.design)
+        imu = clean_imu(imu)
         f = self.filter
         if self.fast:
             # the fused step needs y before it runs: convert at the prediction, with the
@@ -109,6 +137,7 @@ class ImuRaw:
     def step(self, t: float, u: np.ndarray, meas: np.ndarray, imu) -> np.ndarray:
         x = self._x
         x[4] += x[5] * self.dt
+        imu = clean_imu(imu)
         if imu is not None:
             y = measurement(imu, self.bias)
             for col, state in ((Y.P, 0), (Y.P_DOT, 1), (Y.E, 2), (Y.E_DOT, 3),

@@ -32,6 +32,7 @@ detectability.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,6 +113,18 @@ def correct(x: np.ndarray, P: np.ndarray, y: np.ndarray, C: np.ndarray,
     return x + K @ nu, ikc @ P @ ikc.T + K @ R @ K.T, nu, S
 
 
+def safe_input(u: np.ndarray) -> np.ndarray:
+    """u (2,) [Vs_tilde, Vd] itself when both entries are finite, else zeros (hover).
+
+    What the filters predict with through a bad input sample: the model's
+    input at the operating point, the same rule as the hover voltages the
+    loop runner sends to the motors when a controller returns garbage.
+    """
+    if math.isfinite(float(u[0]) + float(u[1])):
+        return u
+    return np.zeros(NU)
+
+
 # --- time-varying filter -----------------------------------------------------------
 
 class KalmanFilter:
@@ -170,7 +183,12 @@ class KalmanFilter:
         return blk
 
     def predict(self, u: np.ndarray) -> None:
-        """eq. (29), (30); without a correction after it, eq. (32), (34) hold."""
+        """eq. (29), (30); without a correction after it, eq. (32), (34) hold.
+
+        A non-finite input (a bad sample) predicts with u = 0, the hover input
+        of the model (:func:`safe_input`), so that it cannot poison x.
+        """
+        u = safe_input(u)
         np.dot(self._A, self.x, out=self._xt)
         np.dot(self._B, u, out=self._dx)
         np.add(self._xt, self._dx, out=self.x)
@@ -179,12 +197,14 @@ class KalmanFilter:
         self.P += self._Q
 
     def correct(self, y: np.ndarray) -> None:
-        """eq. (31), (33), (36) on the entries of y that are not NaN.
+        """eq. (31), (33), (36) on the entries of y that are finite.
 
-        ``nu`` and ``S`` are work buffers: read them before the next step.
+        NaN marks a row that did not arrive; an infinite entry is a bad sample
+        and is skipped the same way. ``nu`` and ``S`` are work buffers: read
+        them before the next step.
         """
         total = np.dot(self._ones, y)
-        if total != total:  # NaN: some entry did not arrive
+        if not math.isfinite(total):  # some entry missing or bad
             present = np.isfinite(y)
             if not present.any():
                 self.corrected = False
@@ -370,8 +390,10 @@ class FixedGainFilter:
         self._z[:NX] = xp + K @ (y[ok] - C[ok] @ xp)
 
     def step(self, u: np.ndarray, y: np.ndarray | None) -> np.ndarray:
+        """One fused step; a non-finite u predicts with u = 0 (:func:`safe_input`)
+        and a non-finite entry of y is left out like a missing one."""
         z = self._z
-        z[NX:NX + NU] = u
+        z[NX:NX + NU] = safe_input(u)
         if self._phase_mode:
             j = self._count % self._gains.shape[0]
             self._count += 1
@@ -384,8 +406,9 @@ class FixedGainFilter:
             return self.x
         z[NX + NU:] = y
         np.dot(self._H[j], z, out=self._out)
-        if self._out[0] != self._out[0]:  # NaN in y propagates to every output entry
-            self._partial(j, u, np.asarray(y, float))
+        if not math.isfinite(self._out[0]):  # NaN or inf in y reaches every output entry
+            self._partial(j, z[NX:NX + NU].copy(), np.asarray(y, float))
+            z[NX + NU:] = 0.0  # the prediction-only product must not see it (0 * inf)
         else:
             z[:NX] = self._out
         if not self._phase_mode:
