@@ -105,8 +105,11 @@ class FmuPlant:
         theta = model.theta_of(self.params)
         if self.fmi_version == 2:
             self.fmu.setupExperiment(startTime=t0)
-        vrs = [layout.VR_THETA + i for i in range(model.N_THETA)]
-        vals = list(theta)
+        # every parameter but a constant tau_m (an FMU without the motor-lag states)
+        keep = [i for i in range(model.N_THETA)
+                if model.has_lag(self.params) or model.THETA_FIELDS[i] != "tau_m"]
+        vrs = [layout.VR_THETA + i for i in keep]
+        vals = [float(theta[i]) for i in keep]
         if x0 is not None:
             x0 = np.asarray(x0, dtype=float)
             if x0.shape != (self.nx,):
@@ -184,7 +187,9 @@ def params_of_fmu(md) -> RigParams:
     """The RigParams of an FMU's parameter start values (``md``: fmpy ModelDescription)."""
     values = {}
     for v in md.modelVariables:
-        if v.causality == "parameter" and v.name in model.THETA_INDEX:
+        # tau_m is the constant 0 in an FMU exported without the motor-lag states
+        settable = v.causality == "parameter" or v.variability == "constant"
+        if settable and v.name in model.THETA_INDEX:
             values[v.name] = float(v.start)
     missing = [k for k in model.THETA_FIELDS if k not in values]
     if missing:

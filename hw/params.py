@@ -133,7 +133,6 @@ class RigParams:
                 raise ConfigError(f"RigParams.{f.name} must lie in (-pi/2, pi/2) rad, got {value}")
         if self.v_min >= self.v_max:
             raise ConfigError(f"RigParams.v_min must be < v_max, got {self.v_min} >= {self.v_max}")
-        _check_stops(self)
         if self.k_cf * self.J_e * math.sin(E_STOP) ** 2 >= self.J_lambda:
             raise ConfigError(f"RigParams.k_cf: the travel inertia J_lambda - k_cf J_e sin^2 e "
                               f"must stay positive up to the elevation stops (|e| < {E_STOP} "
@@ -144,6 +143,7 @@ class RigParams:
                 "RigParams: the head must be heavier than the counterweight "
                 f"(2 m_p l_h > m_c l_c), got 2*{self.m_p}*{self.l_h} <= {self.m_c}*{self.l_c}"
             )
+        check_cross_rules(self)
 
     # -- derived constants (eq. 4-7) -------------------------------------------------
     @property
@@ -225,20 +225,6 @@ class RigParams:
         """The numeric fields as a dict keyed by the TOML names."""
         d = asdict(self)
         return {k: d[k] for k in TOML_KEYS}
-
-
-def _check_stops(p: RigParams) -> None:
-    """Rules of the mechanical stops: an ordered pair inside the +-E_STOP the
-    travel-inertia rule is checked up to, and the pitch stop below pi."""
-    if not p.e_stop_low < p.e_stop_high:
-        raise ConfigError(f"RigParams.e_stop_low must be < e_stop_high, got "
-                          f"{p.e_stop_low} >= {p.e_stop_high}")
-    if p.k_stop > 0.0 and not -E_STOP < p.e_stop_low < p.e_stop_high < E_STOP:
-        raise ConfigError(f"RigParams.e_stop_low/e_stop_high must lie within +-{E_STOP} rad "
-                          f"(the elevation range the model is checked on), got "
-                          f"{p.e_stop_low}, {p.e_stop_high}")
-    if p.p_stop >= math.pi:
-        raise ConfigError(f"RigParams.p_stop must be < pi rad, got {p.p_stop}")
 
 
 def hover_sum_voltage(Kf, Kf2, l_h, gravity_torque, k_elev, e_true, p=0.0,
@@ -418,3 +404,44 @@ def resolve(spec: str | os.PathLike | RigParams) -> RigParams:
     if s in PRESETS:
         return preset(s)
     return load(s)
+
+
+#: The rules that tie fields together, as (expression, meaning). An expression
+#: uses field names, numbers, + - * /, comparisons, ``and``, ``or``, ``sin()``,
+#: ``pi`` and ``E_STOP`` only: Python evaluates it here (:func:`check_cross_rules`)
+#: and :mod:`hw.fmu.export` translates the same text to the C checks of the
+#: FMU's parameter setters, so both refuse the same parameter sets.
+CROSS_RULES: tuple[tuple[str, str], ...] = (
+    ("v_min < v_max", "v_min must be < v_max"),
+    ("m_c * l_c < 2.0 * m_p * l_h",
+     "the head must be heavier than the counterweight (2 m_p l_h > m_c l_c)"),
+    ("k_cf * J_e * sin(E_STOP) * sin(E_STOP) < J_lambda",
+     "the travel inertia J_lambda - k_cf J_e sin^2 e must stay positive up to the "
+     "elevation range |e| < E_STOP"),
+    ("e_stop_low < e_stop_high", "e_stop_low must be < e_stop_high"),
+    ("k_stop <= 0.0 or (-E_STOP < e_stop_low and e_stop_high < E_STOP)",
+     "the elevation stops must lie within +-E_STOP rad (the range the model is checked on)"),
+    ("p_stop < pi", "p_stop must be < pi rad"),
+)
+
+
+def rule_fields(expr: str) -> list[str]:
+    """The RigParams fields an expression of :data:`CROSS_RULES` reads, in order."""
+    import re
+
+    seen: list[str] = []
+    for name in re.findall(r"[A-Za-z_][A-Za-z_0-9]*", expr):
+        if name in FIELD_INFO and name not in seen:
+            seen.append(name)
+    return seen
+
+
+def check_cross_rules(p: RigParams) -> None:
+    """Raise ConfigError naming the first rule of :data:`CROSS_RULES` that ``p`` breaks."""
+    env = {"sin": math.sin, "pi": math.pi, "E_STOP": E_STOP}
+    for expr, meaning in CROSS_RULES:
+        values = {k: getattr(p, k) for k in rule_fields(expr)}
+        if not eval(expr, {"__builtins__": {}}, env | values):  # noqa: S307 - our own table
+            got = ", ".join(f"{k}={v}" for k, v in values.items())
+            note = f" (E_STOP = {E_STOP} rad)" if "E_STOP" in expr else ""
+            raise ConfigError(f"RigParams: {meaning}{note}, got {got}")

@@ -28,7 +28,7 @@ enum {
 #define ST_ANY (ST_INSTANTIATED | ST_INIT | ST_RUNNING | ST_TERMINATED)
 
 #define SNAP_MAGIC 0x494c4548u /* "HELI" */
-#define SNAP_VERSION 1u
+#define SNAP_VERSION 2u
 
 typedef struct {
     HeliModel m;
@@ -41,6 +41,8 @@ typedef struct {
 
 typedef struct {
     unsigned int magic, version, nx, ntheta;
+    int type;  /* interface type of the instance the state was taken from */
+    int state; /* its FMI mode: restored with the data (a fresh instance resumes there) */
     HeliData s;
 } Snapshot;
 
@@ -121,6 +123,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                                   ? "fmi2Instantiate: GUID does not match this binary"
                                   : "fmi2Instantiate: unknown fmuType");
         }
+        return NULL;
+    }
+    if (heli_libm_init()) {
+        if (functions->logger)
+            functions->logger(functions->componentEnvironment, name, fmi2Error,
+                              "logStatusError", "%s",
+                              "fmi2Instantiate: the math library (libm.so.6) was not found");
         return NULL;
     }
     Inst *c = (Inst *)functions->allocateMemory(1, sizeof(Inst));
@@ -222,25 +231,12 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     CHECK("fmi2SetReal", ST_INSTANTIATED | ST_INIT | ST_RUNNING);
     CHECK_PTR("fmi2SetReal", vr, nvr);
     CHECK_PTR("fmi2SetReal", value, nvr);
-    char why[256];
-    for (size_t i = 0; i < nvr; i++) {
-        int idx;
-        int kind = heli_vr_kind(vr[i], &idx);
-        /* states are initial values: set them before initialization ends
-         * (Model Exchange sets them later through fmi2SetContinuousStates) */
-        if ((kind == HELI_KIND_STATE || kind == HELI_KIND_HMAX) &&
-            !(c->state & (ST_INSTANTIATED | ST_INIT))) {
-            log_msg(c, fmi2Error, "logStatusError",
-                    "fmi2SetReal: value reference %u can only be set before "
-                    "fmi2ExitInitializationMode", vr[i]);
-            return fmi2Error;
-        }
-        if (heli_set_real(&c->m, vr[i], value[i], why, sizeof(why)))
-            return fail(c, "fmi2SetReal", why);
-    }
-    if (c->state & ST_RUNNING && heli_check_params(&c->m, why, sizeof(why)))
-        log_msg(c, fmi2Warning, "logStatusWarning", "fmi2SetReal: %s (checked again at the next step)",
-                why);
+    char why[384];
+    /* states are initial values: set before initialization ends (Model Exchange
+     * sets them later through fmi2SetContinuousStates) */
+    if (heli_set_batch(&c->m, vr, value, nvr, c->state & (ST_INSTANTIATED | ST_INIT) ? 0 : 1,
+                       "fmi2ExitInitializationMode", why, sizeof(why)))
+        return fail(c, "fmi2SetReal", why);
     return fmi2OK;
 }
 
@@ -307,6 +303,8 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     s->version = SNAP_VERSION;
     s->nx = HELI_NX;
     s->ntheta = HELI_NTHETA;
+    s->type = (int)c->type;
+    s->state = c->state;
     s->s = c->m.s;
     *FMUstate = s;
     return fmi2OK;
@@ -314,14 +312,21 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
 
 static int snap_ok(const Snapshot *s) {
     return s && s->magic == SNAP_MAGIC && s->version == SNAP_VERSION && s->nx == HELI_NX &&
-           s->ntheta == HELI_NTHETA;
+           s->ntheta == HELI_NTHETA && (s->state & ST_ANY) && !(s->state & (s->state - 1));
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     CHECK("fmi2SetFMUstate", ST_ANY);
     const Snapshot *s = (const Snapshot *)FMUstate;
     if (!snap_ok(s)) return fail(c, "fmi2SetFMUstate", "not a state of this FMU");
+    if (s->type != (int)c->type)
+        return fail(c, "fmi2SetFMUstate", s->type == (int)fmi2ModelExchange
+                        ? "a state of a Model Exchange instance cannot be set into a "
+                          "Co-Simulation instance"
+                        : "a state of a Co-Simulation instance cannot be set into a "
+                          "Model Exchange instance");
     c->m.s = s->s;
+    c->state = s->state;
     heli_touch(&c->m);
     return fmi2OK;
 }

@@ -84,6 +84,6 @@ def build_description_fmi3() -> str:
             '    <SourceFileSet language="C99">\n'
             f"{files}\n"
             "    </SourceFileSet>\n"
-            '    <Library name="m"/>\n'
+            "    <!-- no libraries: heli_libm.c finds libm at instantiation -->\n"
             "  </BuildConfiguration>\n"
             "</fmiBuildDescription>\n")

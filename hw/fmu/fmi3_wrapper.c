@@ -16,10 +16,12 @@
 #include "fmi3_instance.h"
 
 #define SNAP_MAGIC 0x33494c48u /* "HLI3" */
-#define SNAP_VERSION 1u
+#define SNAP_VERSION 2u
 
 typedef struct {
     unsigned int magic, version, nx, ntheta;
+    int type;  /* interface type of the instance the state was taken from */
+    int state; /* its FMI mode: restored with the data (a fresh instance resumes there) */
     HeliData s;
 } Snapshot;
 
@@ -76,6 +78,12 @@ static Inst *instantiate(fmi3String instanceName, fmi3String token, fmi3Boolean 
         if (logMessage)
             logMessage(env, fmi3Error, "logStatusError",
                        "fmi3Instantiate: instantiationToken does not match this binary");
+        return NULL;
+    }
+    if (heli_libm_init()) {
+        if (logMessage)
+            logMessage(env, fmi3Error, "logStatusError",
+                       "fmi3Instantiate: the math library (libm.so.6) was not found");
         return NULL;
     }
     const char *name = instanceName ? instanceName : "heli";
@@ -236,21 +244,13 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     CHECK_PTR("fmi3SetFloat64", vr, nvr);
     CHECK_PTR("fmi3SetFloat64", values, nvr);
     if (nValues != nvr) return heli3_fail(c, "fmi3SetFloat64", "nValues must equal the number of scalars");
-    char why[256];
     for (size_t i = 0; i < nvr; i++) {
-        int idx;
-        int kind = heli_vr_kind(vr[i], &idx);
-        if ((kind == HELI_KIND_STATE || kind == HELI_KIND_HMAX) &&
-            !(c->state & (ST_INSTANTIATED | ST_INIT))) {
-            heli3_log(c, fmi3Error, "logStatusError",
-                    "fmi3SetFloat64: value reference %u can only be set before "
-                    "fmi3ExitInitializationMode", vr[i]);
-            return fmi3Error;
-        }
         if (vr[i] == HELI_VR_TIME) return heli3_fail(c, "fmi3SetFloat64", "time cannot be set");
-        if (heli_set_real(&c->m, vr[i], values[i], why, sizeof(why)))
-            return heli3_fail(c, "fmi3SetFloat64", why);
     }
+    char why[384];
+    if (heli_set_batch(&c->m, vr, values, nvr, c->state & (ST_INSTANTIATED | ST_INIT) ? 0 : 1,
+                       "fmi3ExitInitializationMode", why, sizeof(why)))
+        return heli3_fail(c, "fmi3SetFloat64", why);
     return fmi3OK;
 }
 
@@ -258,7 +258,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 
 static int snap_ok(const Snapshot *s) {
     return s && s->magic == SNAP_MAGIC && s->version == SNAP_VERSION && s->nx == HELI_NX &&
-           s->ntheta == HELI_NTHETA;
+           s->ntheta == HELI_NTHETA && (s->state & ST_ANY) && !(s->state & (s->state - 1));
 }
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
@@ -273,6 +273,8 @@ fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     s->version = SNAP_VERSION;
     s->nx = HELI_NX;
     s->ntheta = HELI_NTHETA;
+    s->type = (int)c->type;
+    s->state = c->state;
     s->s = c->m.s;
     *FMUState = s;
     return fmi3OK;
@@ -282,7 +284,14 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
     CHECK("fmi3SetFMUState", ST_ANY);
     const Snapshot *s = (const Snapshot *)FMUState;
     if (!snap_ok(s)) return heli3_fail(c, "fmi3SetFMUState", "not a state of this FMU");
+    if (s->type != (int)c->type)
+        return heli3_fail(c, "fmi3SetFMUState", s->type == (int)IS_ME
+                        ? "a state of a Model Exchange instance cannot be set into a "
+                          "Co-Simulation instance"
+                        : "a state of a Co-Simulation instance cannot be set into a "
+                          "Model Exchange instance");
     c->m.s = s->s;
+    c->state = s->state;
     heli_touch(&c->m);
     return fmi3OK;
 }

@@ -88,7 +88,8 @@ int heli_check_params(const HeliModel *m, char *why, size_t n) {
                  t[HELI_TH_M_P], t[HELI_TH_L_H], t[HELI_TH_M_C], t[HELI_TH_L_C]);
         return 1;
     }
-    return 0;
+    /* every rule of hw.params.CROSS_RULES (generated into heli_config.h) */
+    return heli_cross_rules(t, why, n);
 }
 
 static int call4(HeliModel *m, int (*f)(const casadi_real **, casadi_real **, casadi_int *,
@@ -106,9 +107,11 @@ static int call4(HeliModel *m, int (*f)(const casadi_real **, casadi_real **, ca
 
 int heli_step(HeliModel *m, double h) {
     if (h <= 0.0) return 0;
-    double nd = ceil(h / m->s.h_max - 1e-9);
-    if (!(nd <= HELI_MAX_SUBSTEPS)) return 2; /* a host's absurd step must not hang it */
-    long n = nd < 1.0 ? 1 : (long)nd;
+    double q = h / m->s.h_max - 1e-9;
+    if (!(q <= HELI_MAX_SUBSTEPS)) return 2; /* a host's absurd step must not hang it */
+    long n = (long)q; /* ceil(q) without libm: the core calls no libm function */
+    if ((double)n < q) n++;
+    if (n < 1) n = 1;
     double hs = h / (double)n;
     double x[HELI_NX];
     memcpy(x, m->s.x, sizeof(x));
@@ -258,6 +261,36 @@ int heli_set_real(HeliModel *m, unsigned int vr, double value, char *why, size_t
         return 1;
     }
     heli_touch(m);
+    return 0;
+}
+
+int heli_set_batch(HeliModel *m, const unsigned int *vr, const double *value, size_t nvr,
+                   int running, const char *exit_fn, char *why, size_t n) {
+    double theta[HELI_NTHETA];
+    memcpy(theta, m->s.theta, sizeof(theta));
+    for (size_t i = 0; i < nvr; i++) {
+        int idx;
+        int kind = heli_vr_kind(vr[i], &idx);
+        int err = 0;
+        if (running && (kind == HELI_KIND_STATE || kind == HELI_KIND_HMAX)) {
+            snprintf(why, n, "value reference %u can only be set before %s", vr[i], exit_fn);
+            err = 1;
+        } else {
+            err = heli_set_real(m, vr[i], value[i], why, n);
+        }
+        if (err) {
+            memcpy(m->s.theta, theta, sizeof(theta));
+            heli_touch(m);
+            return 1;
+        }
+    }
+    /* at run time the parameters must keep every rule of hw.params once the batch is
+     * in (a batch is one change); before that they are checked when initialization ends */
+    if (running && heli_check_params(m, why, n)) {
+        memcpy(m->s.theta, theta, sizeof(theta));
+        heli_touch(m);
+        return 1;
+    }
     return 0;
 }
 

@@ -94,6 +94,15 @@ int heli_vr_kind(unsigned int vr, int *index);
  * finiteness and the parameter rules; returns 0 ok or 1 with why. */
 int heli_get_real(HeliModel *m, unsigned int vr, double *value);
 int heli_set_real(HeliModel *m, unsigned int vr, double value, char *why, size_t n);
+/* Resolve the libm functions of the model code (generated heli_libm.c): 0 ok, 1 when
+ * libm cannot be found. Called before the first instance is set up. */
+int heli_libm_init(void);
+/* Set nvr values as one change. running: the instance is past initialization
+ * (ended by exit_fn, named in the message), where states and h_max are fixed and the
+ * parameters must keep every rule of hw.params (heli_check_params) after the batch.
+ * On any error the parameters are restored and 1 is returned with why; 0 on success. */
+int heli_set_batch(HeliModel *m, const unsigned int *vr, const double *value, size_t nvr,
+                   int running, const char *exit_fn, char *why, size_t n);
 
 #define HELI_KIND_OUTPUT 0
 #define HELI_KIND_INPUT 1

@@ -128,8 +128,16 @@ def variables(theta_start, x_start, h_max: float = H_MAX_DEFAULT) -> list[Variab
     for i, key in enumerate(model.THETA_FIELDS):
         unit, meaning, rule = FIELD_INFO[key]
         note = {"pos": " (> 0)", "nonneg": " (>= 0)", "angle": " (|x| < pi/2)"}.get(rule, "")
+        if key == "tau_m" and nx == model.nx_of(False):
+            # the lag is two states of the model: an FMU exported without them cannot
+            # grow them at run time, so its tau_m is the constant 0, not a parameter
+            out.append(Variable(key, VR_THETA + i, "local", "constant", unit,
+                                meaning + "; constant 0 here: this FMU was exported without "
+                                "the motor-lag states (export with tau_m > 0 for them)",
+                                start=0.0, initial="exact"))
+            continue
         if key == "tau_m":
-            note += "; the lag structure is fixed at export"
+            note += "; stays > 0 (the lag states are fixed at export)"
         out.append(Variable(key, VR_THETA + i, "parameter", "tunable", unit, meaning + note,
                             start=float(theta_start[i]), initial="exact"))
     out.append(Variable("h_max", VR_HMAX, "parameter", "fixed", "s",

@@ -14,6 +14,7 @@ from hw import model, params
 from hw.errors import ConfigError, SolverError
 from hw.fmu import export, layout
 from hw.fmu.check import check_fmu, exported_symbols
+from hw.fmu.export import LIBM_FUNCS
 
 
 def test_fmpy_validation_finds_no_problem(heli_fmu, lag_fmu):
@@ -33,14 +34,18 @@ def test_both_interfaces_one_binary_and_sources(heli_fmu):
 
 
 @pytest.mark.skipif(shutil.which("nm") is None, reason="nm (binutils) not installed")
-def test_only_fmi2_symbols_exported_and_libm_linked(heli_fmu, tmp_path):
+def test_only_fmi2_symbols_exported_and_no_libm_symbol_left(heli_fmu, tmp_path):
     zipfile.ZipFile(heli_fmu).extractall(tmp_path)
     lib = tmp_path / "binaries" / "linux64" / "heli.so"
     syms = exported_symbols(lib)
     assert syms and all(s.startswith("fmi2") for s in syms), syms
     assert {"fmi2Instantiate", "fmi2DoStep", "fmi2GetDerivatives"} <= set(syms)
-    dyn = subprocess.run(["readelf", "-d", str(lib)], capture_output=True, text=True).stdout
-    assert "libm.so" in dyn
+    # the model's libm calls go through heli_libm.c (resolved at instantiation), so a
+    # binary rebuilt without -lm loads in any importer: no libm symbol is left to bind
+    undef = subprocess.run(["nm", "-D", "--undefined-only", str(lib)], capture_output=True,
+                           text=True).stdout
+    names = {line.split()[-1].split("@")[0] for line in undef.splitlines() if line.strip()}
+    assert names.isdisjoint(LIBM_FUNCS) and "sincos" not in names, names
 
 
 def test_sources_rebuild_to_a_working_library(heli_fmu, tmp_path):
@@ -81,7 +86,9 @@ def test_every_rigparams_field_is_a_tunable_parameter_with_its_unit(heli_fmu):
     p = params.preset("report_2019")
     for key in model.THETA_FIELDS:
         v = by_name[key]
-        assert (v.causality, v.variability) == ("parameter", "tunable")
+        # without the motor-lag states tau_m is the constant 0 (test_stress covers it)
+        kind = ("local", "constant") if key == "tau_m" else ("parameter", "tunable")
+        assert (v.causality, v.variability) == kind
         assert v.unit == params.FIELD_INFO[key][0]
         assert float(v.start) == getattr(p, key)
     for nm in layout.state_names(6):

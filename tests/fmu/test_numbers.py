@@ -28,7 +28,10 @@ def test_cs_and_me_match_python_simulator(which, request, lag_params):
     ref = sim.simulate_inputs(p, x0, u)
     np.testing.assert_allclose(simulate_cs_fmpy(path, x0, u, sim.PLANT_DT), ref, rtol=0, atol=TOL)
     np.testing.assert_allclose(simulate_me_rk4(path, x0, u, sim.PLANT_DT), ref, rtol=0, atol=TOL)
-    assert np.ptp(ref[:, model.State.E]) > 0.3  # the run goes somewhere (not a trivial match)
+    # the run goes somewhere (not a trivial match), down onto the table: the
+    # stops' contact is exercised on both sides too
+    assert np.ptp(ref[:, model.State.P]) > 0.3
+    assert ref[:, model.State.E].min() < p.e_stop_low
 
 
 def test_tuned_parameters_and_disturbance_match(heli_fmu, rng):
