@@ -31,6 +31,7 @@ from enum import IntEnum
 import numpy as np
 
 from hw.params import RigParams
+from hw.references import Ref
 from hw.sim import Meas
 from mpc.design import MODE_STATES, Mode, MpcConfig, build
 from mpc.envelope import envelope_of, shape_reference
@@ -136,6 +137,7 @@ class MpcController:
         self._idx = [int(s) for s in MODE_STATES[self.cfg.mode]]  # State == Meas order
         self._trk = list(self.pred.tracked)
         self._ch = list(self.pred.ref_channels)
+        self._travel_ch = np.array([c == Ref.LAMBDA for c in self._ch])
         self._tb = self.cfg.block * self.cfg.dt
         lay = self.qp.layout
         self._soft = self.qp.soft_rows
@@ -209,8 +211,10 @@ class MpcController:
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
         r_in = r
         r = shape_reference(r_in, x_hat, self._env)
-        # a shaped reference is not the one asked for: do not integrate its error
-        shaped = bool(np.any(r[self._ch] != r_in[self._ch]))
+        # the travel carrot keeps the travel error at its bound while the rig is on
+        # its way: integrating it would wind the travel integrator up (a clipped
+        # pitch or rate reference is a reachable target and is integrated as usual)
+        carrot = (r[self._ch] != r_in[self._ch]) & self._travel_ch
         dz, z_ref, u_ref, r_t, x = self._deviation(x_hat, r)
         pi = self._fill(dz, z_ref, u_ref, x_hat)
         if self._cold:
@@ -240,9 +244,9 @@ class MpcController:
         if not math.isfinite(float(v[0] + v[1])):
             return (*self._plan_or_hover(t), Cause.NONFINITE, self.qp.iters)
         # conditional integration (anti-windup), eq. (20) by forward Euler otherwise
-        frozen = src != Source.QP or shaped or self._on_clamp(v) or self._soft_active()
+        frozen = src != Source.QP or self._on_clamp(v) or self._soft_active()
         if not frozen:
-            self.gamma = self.gamma + self.dt * (x[self._trk] - r_t)
+            self.gamma = self.gamma + np.where(carrot, 0.0, self.dt * (x[self._trk] - r_t))
         return v, src, cause, self.qp.iters
 
     def _to_motors(self, u: np.ndarray) -> np.ndarray:
