@@ -36,6 +36,8 @@ CONTROLLERS = ("mpc", "lqri", "lqr")
 ESTIMATORS = ("none", "kalman")
 KALMAN_GAINS = ("gap", "periodic", "time-varying")
 RUNTIME = ("heli_ctrl.h", "heli_ctrl.c")
+#: Programs of the tree: the C-side timing replay and the fuzz driver.
+TOOLS = ("heli_ctrl_replay.c", "heli_ctrl_fuzz.c")
 LIB = "libheli_ctrl.so"
 #: Compiler flags of every build: C99, warnings, no contraction of a*b+c into
 #: fused multiply-adds (targets with FMA would otherwise round differently from
@@ -121,8 +123,12 @@ libheli_ctrl.a: $(OBJ)
 {LIB}: $(OBJ)
 \t$(CC) -shared -Wl,-Bsymbolic -o $@ $^ -lm
 
+# tools: C-side timing on recorded inputs, and the bad-input fuzz driver
+heli_ctrl_replay heli_ctrl_fuzz: %: %.c libheli_ctrl.a
+\t$(CC) $(CFLAGS) $(INCLUDES) -g -o $@ $< libheli_ctrl.a -lm
+
 clean:
-\trm -f $(OBJ) libheli_ctrl.a {LIB}
+\trm -f $(OBJ) libheli_ctrl.a {LIB} heli_ctrl_replay heli_ctrl_fuzz
 
 .PHONY: all clean
 """
@@ -142,7 +148,7 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
     if stale and not (out / "export.json").exists():
         raise ConfigError(f"--out {out} holds files helilab did not write ({stale[0]} ...); "
                           "give an empty or new folder")
-    for name in RUNTIME:
+    for name in RUNTIME + TOOLS:
         (out / name).write_text(_runtime_text(name))
     text = json.dumps(provenance, sort_keys=True)
     (out / "heli_ctrl_dims.h").write_text(data.dims_header(tables))
@@ -161,7 +167,7 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
     return info
 
 
-_OURS = {"heli_ctrl.h", "heli_ctrl.c", "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp",
+_OURS = {"heli_ctrl.h", "heli_ctrl.c", *TOOLS, "heli_ctrl_replay", "heli_ctrl_fuzz", "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp",
          "Makefile", "export.json", LIB, "libheli_ctrl.a", "heli_ctrl.o", "heli_ctrl_data.o"}
 
 
@@ -207,7 +213,7 @@ def cached_build(design: RigParams, ctrl, est, cache: Path | None = None) -> Pat
 
     tables = data.build_tables(design, ctrl, est)
     key_src = data.dims_header(tables) + data.data_source(tables, "")
-    key_src += "".join(_runtime_text(n) for n in RUNTIME) + c_compiler() + CFLAGS
+    key_src += "".join(_runtime_text(n) for n in RUNTIME + TOOLS) + c_compiler() + CFLAGS
     if hasattr(ctrl, "qp"):  # the QP's matrices and settings live in OSQP's workspace
         key_src += ctrl.qp.A.tobytes().hex() + ctrl.qp.H.tobytes().hex()
         key_src += json.dumps(ctrl.cfg.osqp, sort_keys=True)
