@@ -150,7 +150,8 @@ def bench_kalman(design) -> None:
         print(f"Kalman filter ({gain}), {rows.shape[0]} steps of the Kalman scenario:")
         print(f"  C step, wall {fmt(c_us)}   target <= 2 us (median): "
               f"{'met' if np.median(c_us) <= 2 else 'MISSED'}")
-        print(f"  Python step  {fmt(ts * 1e6)}   ratio {np.median(ts * 1e6) / np.median(c_us):.0f}x;"
+        ratio = np.median(ts * 1e6) / np.median(c_us)
+        print(f"  Python step  {fmt(ts * 1e6)}   ratio {ratio:.0f}x;"
               f" largest estimate difference {np.abs(out[:, 2:8] - xp).max():.1e}")
 
 

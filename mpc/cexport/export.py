@@ -167,8 +167,9 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
     return info
 
 
-_OURS = {"heli_ctrl.h", "heli_ctrl.c", *TOOLS, "heli_ctrl_replay", "heli_ctrl_fuzz", "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp",
-         "Makefile", "export.json", LIB, "libheli_ctrl.a", "heli_ctrl.o", "heli_ctrl_data.o"}
+_OURS = {*RUNTIME, *TOOLS, "heli_ctrl_replay", "heli_ctrl_fuzz", "heli_ctrl_dims.h",
+         "heli_ctrl_data.c", "osqp", "Makefile", "export.json", LIB, "libheli_ctrl.a",
+         "heli_ctrl.o", "heli_ctrl_data.o"}
 
 
 def build(out: Path, target: str = LIB) -> Path:
