@@ -1,0 +1,81 @@
+"""The controller FMU: a valid FMI 2.0 Co-Simulation FMU, and with the plant FMU,
+co-simulated through fmpy, the Python closed loop."""
+
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from hw import fmuplant
+from hw.fmu import export_fmu
+from hw.sim import run
+from mpc import baseline
+from mpc.cexport.fmu import FmuController, export_ctrl_fmu
+from mpc.compare import controllers
+from tests.cexport.conftest import scenario_setup
+
+#: The issue's bound for FMU co-simulation against the Python loop; measured 1e-13 V
+#: (the same C inside, the plant FMU's generated RK4 equal to hw.sim's).
+TOL_V = 1e-6
+
+
+@pytest.fixture(scope="module")
+def loop_fmus(c_build, tmp_path_factory):
+    """(scenario setup, Python MPC, plant FMU, controller FMU) of pitch_large."""
+    out = tmp_path_factory.mktemp("ctrl-fmu")
+    sc, plant, design, rc = scenario_setup("pitch_large", 20.0)
+    py, _ = controllers(sc, design)
+    fresh, _ = controllers(sc, design)
+    ctrl_fmu = export_ctrl_fmu(c_build(design, fresh), out / "mpc.fmu")
+    plant_fmu = export_fmu(plant, out / "plant.fmu").path
+    return (sc, plant, design, rc), py, plant_fmu, ctrl_fmu
+
+
+def test_fmu_is_valid_and_carries_its_sources(loop_fmus):
+    from fmpy.validation import validate_fmu
+
+    *_, ctrl_fmu = loop_fmus
+    assert validate_fmu(str(ctrl_fmu)) == []
+    names = zipfile.ZipFile(ctrl_fmu).namelist()
+    for f in ("sources/heli_ctrl.c", "sources/heli_ctrl_data.c", "sources/fmi2_ctrl.c",
+              "sources/osqp/heli_qp_workspace.c", "binaries/linux64/heli_ctrl.so"):
+        assert f in names
+
+
+@pytest.mark.slow
+def test_plant_and_controller_fmus_in_fmpy_equal_python(loop_fmus):
+    (sc, plant, design, rc), py, plant_fmu, ctrl_fmu = loop_fmus
+    lp = run(plant, py, rc)
+    ctrl = FmuController(ctrl_fmu)
+    try:
+        lf = fmuplant.run(plant_fmu, ctrl, rc, params=plant)
+    finally:
+        ctrl.close()
+    np.testing.assert_allclose(np.column_stack([lf["Vf"], lf["Vb"]]),
+                               np.column_stack([lp["Vf"], lp["Vb"]]), rtol=0, atol=TOL_V)
+    np.testing.assert_allclose(lf["x_p"], lp["x_p"], rtol=0, atol=TOL_V)
+
+
+def test_tunable_and_bad_calls(c_build, tmp_path):
+    """p_max is tunable (a lower soft limit changes the command); a doStep that is not
+    a whole number of periods and a value out of range are refused, not crashes."""
+    from fmpy.fmi1 import FMICallException
+
+    sc, plant, design, rc = scenario_setup("pitch_large", 1.0)
+    fmu = export_ctrl_fmu(c_build(design, baseline.LQRI(design)), tmp_path / "lqri.fmu")
+    ctrl = FmuController(fmu)
+    try:
+        ctrl.reset()
+        u = ctrl.step(0.0, np.zeros(6), np.array([0.3, 0.0, 0.0, 0.0]))
+        assert np.all(np.abs(u) <= 5.0) and ctrl.status() == [4, 0, 0]
+        with pytest.raises(FMICallException):
+            ctrl.fmu.doStep(currentCommunicationPoint=0.002, communicationStepSize=0.003)
+        with pytest.raises(FMICallException):
+            ctrl.fmu.setReal([34], [-10.0])  # v_max below v_min
+        ctrl.fmu.setReal([34], [3.0])
+        u = ctrl.step(0.002, np.zeros(6), np.array([0.45, 0.3, 0.0, 0.0]))
+        assert u.max() <= 3.0
+    finally:
+        ctrl.close()
