@@ -15,6 +15,9 @@ Usage::
   scenario, through the C filter (gap gains and time-varying) and the
   Python one.
 
+* The controller FMU: doStep calls per second through fmpy's low-level
+  ``FMU2Slave`` (the LQR+I and the MPC).
+
 Targets of the issue: C MPC step median <= 45 us, p99 <= 120 us, max <=
 500 us on the present QP; C Kalman step <= 2 us; the binding adds <= 10 us.
 """
@@ -155,6 +158,35 @@ def bench_kalman(design) -> None:
               f" largest estimate difference {np.abs(out[:, 2:8] - xp).max():.1e}")
 
 
+def bench_fmu(design) -> None:
+    """doStep calls per second of the controller FMU through fmpy's FMU2Slave."""
+    from mpc.cexport.fmu import FmuController, export_ctrl_fmu
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, py in (("lqri", baseline.LQRI(design)),
+                         ("mpc", MpcController(design, MpcConfig()))):
+            fmu = export_ctrl_fmu(cached_build(design, py, None), Path(tmp, f"{name}.fmu"))
+            ctrl = FmuController(fmu)
+            ctrl.reset()
+            f, n = ctrl.fmu, 20000
+            f.setReal([10], [0.3])
+            t0 = time.perf_counter()
+            for k in range(n):
+                f.doStep(currentCommunicationPoint=k * ctrl.dt, communicationStepSize=ctrl.dt)
+            rate = n / (time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for k in range(n):
+                f.setReal([0, 1, 2], [0.01, 0.0, 0.0])
+                f.doStep(currentCommunicationPoint=(n + k) * ctrl.dt,
+                         communicationStepSize=ctrl.dt)
+                f.getReal([20, 21])
+            rate_io = n / (time.perf_counter() - t0)
+            ctrl.close()
+            print(f"controller FMU ({name}) through fmpy: {rate:,.0f} doStep/s alone, "
+                  f"{rate_io:,.0f}/s with setReal + getReal; target >= 50,000/s: "
+                  f"{'met' if rate >= 50000 else 'MISSED'}")
+
+
 def main() -> int:
     sys.path.insert(0, str(HERE.parent))
     design = params.preset("report_2019")
@@ -162,6 +194,7 @@ def main() -> int:
           "figures include the time other processes hold the CPU)")
     bench_mpc(design)
     bench_kalman(design)
+    bench_fmu(design)
     return 0
 
 
