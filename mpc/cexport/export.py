@@ -193,7 +193,7 @@ def export(design: RigParams, spec: ExportSpec, out: Path, *, build_lib: bool = 
             "mpc": _mpc_dict(ctrl) if spec.controller == "mpc" else None}
     info = write_tree(Path(out), design, ctrl, est, prov)
     if build_lib:
-        build(Path(out))
+        build(Path(out), "all")
     return info
 
 

@@ -1,0 +1,68 @@
+"""heli-ctrl export, and the C controllers behind heli-sim / heli-compare --controller."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from mpc import cli as compare_cli
+from mpc import ctrlcli, simcli
+
+
+def test_export_writes_a_tree_that_builds(tmp_path, capsys):
+    out = tmp_path / "lqri"
+    assert ctrlcli.main(["export", "--controller", "lqri", "--estimator", "kalman",
+                         "--out", str(out)]) == 0
+    for f in ("heli_ctrl.h", "heli_ctrl.c", "heli_ctrl_data.c", "Makefile",
+              "libheli_ctrl.a", "libheli_ctrl.so"):
+        assert (out / f).is_file(), f
+    info = json.loads((out / "export.json").read_text())
+    assert info["controller"] == "lqri" and info["estimator"] == "kalman"
+    assert "wrote" in capsys.readouterr().out
+    # the plain make build, as documented
+    subprocess.run(["make", "-s", "clean"], cwd=out, check=True)
+    subprocess.run(["make", "-s"], cwd=out, check=True, capture_output=True)
+    assert (out / "libheli_ctrl.a").is_file()
+
+
+def test_bad_input_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    cases = [["--params", str(tmp_path / "missing.toml")], ["--out", str(tmp_path / "file")],
+             ["--fmu", str(tmp_path / "ctrl.zip")], ["--p-max", "-1"]]
+    for extra in cases:
+        argv = ["export", "--controller", "mpc", "--out", str(tmp_path / "o")] + extra
+        assert ctrlcli.main(argv) == 2, extra
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("heli-ctrl:") and "\n" not in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()  # nothing half-written
+    (tmp_path / "theirs").mkdir()
+    (tmp_path / "theirs" / "notes.txt").write_text("mine")
+    assert ctrlcli.main(["export", "--controller", "lqr", "--out",
+                         str(tmp_path / "theirs")]) == 2
+    assert (tmp_path / "theirs" / "notes.txt").read_text() == "mine"
+    assert ctrlcli.main(["--help"]) == 0
+
+
+def test_subprocess_export(tmp_path):
+    out = tmp_path / "lqr"
+    proc = subprocess.run([sys.executable, "-m", "mpc.ctrlcli", "export", "--controller", "lqr",
+                           "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "libheli_ctrl.so").is_file()
+
+
+def test_heli_sim_runs_the_c_lqri_like_the_python_one(tmp_path):
+    for name in ("lqri", "lqri-c"):
+        assert simcli.main(["--controller", name, "--duration", "3", "--out",
+                            str(tmp_path / name), "--json"]) == 0
+    a = json.loads((tmp_path / "lqri" / "summary.json").read_text())
+    b = json.loads((tmp_path / "lqri-c" / "summary.json").read_text())
+    assert abs(a["iae"]["x_p"] - b["iae"]["x_p"]) < 1e-9  # same loop, same law
+
+
+def test_heli_compare_with_the_c_lqri(tmp_path):
+    assert compare_cli.main(["--scenarios", "pitch_step", "--controller", "lqri-c",
+                             "--out", str(tmp_path), "--quiet"]) == 0
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert "pitch_step" in json.dumps(data)
