@@ -58,7 +58,8 @@ TUNABLES = ([(30, "p_max", "rad", "soft pitch limit (MPC)"),
 
 def _guid(tree: Path) -> str:
     h = hashlib.sha256()
-    for name in ("heli_ctrl_data.c", "heli_ctrl_dims.h", "heli_ctrl.c", "heli_ctrl.h"):
+    for name in ("heli_ctrl_data.c", "heli_ctrl_dims.h", "heli_ctrl.c", "heli_ctrl.h",
+                 "heli_kalman.c"):
         h.update((tree / name).read_bytes())
     h.update(resources.files("mpc.cexport").joinpath(WRAPPER).read_bytes())
     return "{" + str(uuid.UUID(h.hexdigest()[:32])) + "}"

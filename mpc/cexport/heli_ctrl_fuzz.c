@@ -82,6 +82,11 @@ int main(int argc, char **argv)
             heli_ctrl_step(&ctx, t, enc, imu, ref, u, &st);
             bad |= check(u, vmin0, vmax0, k, "after release");
             heli_ctrl_init(&ctx, &heli_ctrl_data);
+        } else if (r < 2e-3) {
+            /* the clamp lowered under the last command, as a tuning while flying: a
+             * rate-limited MPC cannot get there within one step (infeasible QP) */
+            double top = u[0] > u[1] ? u[0] : u[1];
+            heli_ctrl_set_param(&ctx, HELI_PARAM_V_MAX, top - 1.0);
         } else if (r < 3e-3) {
             int id = (int)(urand() * (HELI_N_PARAMS + 2)) - 1; /* includes invalid ids */
             double v = id == HELI_PARAM_V_MIN ? -5.0 + wild(2.0)

@@ -64,3 +64,27 @@ def test_fallback_chain_equals_python(max_iter, eps, blocks, source, c_ctrl):
     assert counts[0] == src.size
     np.testing.assert_array_equal(counts[1:5], np.bincount(src, minlength=4)[:4])
     assert counts[6 + 1] == np.sum(py.stats().cause == 1)  # MAX_ITER
+
+
+def test_infeasible_qp_stays_inside_the_limits(c_ctrl):
+    """A rate-limited MPC at its clamp, the clamp lowered 1 V under its command: no input
+    within the rate limit meets the new clamp, the QP is infeasible. OSQP runs to its
+    cap and, as in Python, the step takes its "solved inaccurate" iterate; the command
+    is clamped to the new limit, and the QP is solved again once feasible."""
+    from hw import params
+    from mpc.controller import MpcController
+
+    design = params.preset("report_2019")
+    c = c_ctrl(design, MpcController(design, MpcConfig(du_max=20.0)))
+    x, r = np.zeros(6), np.array([0.2, 0.0, 0.0, 0.0])
+    for k in range(200):
+        u = c.step(k * 0.002, x, r)
+    assert c.status.cause == 0 and u.max() > 4.9  # held at the clamp by the reference
+    top = float(u.max()) - 1.0
+    c.set_param(4, top)  # HELI_PARAM_V_MAX
+    for k in range(200, 400):
+        v = c.step(k * 0.002, x, r)
+        assert np.all(np.isfinite(v)) and v.max() <= top
+    rec = c.records()[200:]
+    assert rec[0, 2] == 80 and c.counters()[0] == 400  # the cap, counted
+    assert np.all(rec[-50:, 1] == 0)  # solved again
