@@ -3,7 +3,8 @@
 The tree (``--out DIR`` of ``heli-ctrl export``)::
 
     heli_ctrl.h        the API (the hand-written runtime)
-    heli_ctrl.c        the runtime: estimator, linear law or MPC around the QP
+    heli_ctrl.c        the runtime: measurement front end, linear law or MPC around the QP
+    heli_kalman.c/.h   the Kalman filter and the IMU conversion
     heli_ctrl_dims.h   sizes of this design (generated)
     heli_ctrl_data.c   the design's numbers (generated, data.py)
     osqp/              OSQP's own generated solver for the condensed QP (MPC only:
@@ -35,7 +36,9 @@ from mpc.cexport import data
 CONTROLLERS = ("mpc", "lqri", "lqr")
 ESTIMATORS = ("none", "kalman")
 KALMAN_GAINS = ("gap", "periodic", "time-varying")
-RUNTIME = ("heli_ctrl.h", "heli_ctrl.c")
+RUNTIME = ("heli_ctrl.h", "heli_ctrl.c", "heli_kalman.h", "heli_kalman.c")
+#: Programs of the tree: the C-side timing replay and the fuzz driver.
+TOOLS = ("heli_ctrl_replay.c", "heli_ctrl_fuzz.c")
 LIB = "libheli_ctrl.so"
 #: Compiler flags of every build: C99, warnings, no contraction of a*b+c into
 #: fused multiply-adds (targets with FMA would otherwise round differently from
@@ -107,7 +110,7 @@ def makefile(has_mpc: bool) -> str:
 #   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O2 -std=c99 -ffp-contract=off"  cross build
 CC ?= gcc
 CFLAGS ?= {CFLAGS}
-{osqp}SRC = heli_ctrl.c heli_ctrl_data.c $(OSQP_SRC)
+{osqp}SRC = heli_ctrl.c heli_kalman.c heli_ctrl_data.c $(OSQP_SRC)
 OBJ = $(SRC:.c=.o)
 
 all: libheli_ctrl.a {LIB}
@@ -121,8 +124,12 @@ libheli_ctrl.a: $(OBJ)
 {LIB}: $(OBJ)
 \t$(CC) -shared -Wl,-Bsymbolic -o $@ $^ -lm
 
+# tools: C-side timing on recorded inputs, and the bad-input fuzz driver
+heli_ctrl_replay heli_ctrl_fuzz: %: %.c libheli_ctrl.a
+\t$(CC) $(CFLAGS) $(INCLUDES) -g -o $@ $< libheli_ctrl.a -lm
+
 clean:
-\trm -f $(OBJ) libheli_ctrl.a {LIB}
+\trm -f $(OBJ) libheli_ctrl.a {LIB} heli_ctrl_replay heli_ctrl_fuzz
 
 .PHONY: all clean
 """
@@ -142,7 +149,7 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
     if stale and not (out / "export.json").exists():
         raise ConfigError(f"--out {out} holds files helilab did not write ({stale[0]} ...); "
                           "give an empty or new folder")
-    for name in RUNTIME:
+    for name in RUNTIME + TOOLS:
         (out / name).write_text(_runtime_text(name))
     text = json.dumps(provenance, sort_keys=True)
     (out / "heli_ctrl_dims.h").write_text(data.dims_header(tables))
@@ -161,8 +168,9 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
     return info
 
 
-_OURS = {"heli_ctrl.h", "heli_ctrl.c", "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp",
-         "Makefile", "export.json", LIB, "libheli_ctrl.a", "heli_ctrl.o", "heli_ctrl_data.o"}
+_OURS = {*RUNTIME, *TOOLS, "heli_ctrl_replay", "heli_ctrl_fuzz", "heli_ctrl_dims.h",
+         "heli_ctrl_data.c", "osqp", "Makefile", "export.json", LIB, "libheli_ctrl.a",
+         "heli_ctrl.o", "heli_kalman.o", "heli_ctrl_data.o"}
 
 
 def build(out: Path, target: str = LIB) -> Path:
@@ -186,7 +194,7 @@ def export(design: RigParams, spec: ExportSpec, out: Path, *, build_lib: bool = 
             "mpc": _mpc_dict(ctrl) if spec.controller == "mpc" else None}
     info = write_tree(Path(out), design, ctrl, est, prov)
     if build_lib:
-        build(Path(out))
+        build(Path(out), "all")
     return info
 
 
@@ -207,7 +215,7 @@ def cached_build(design: RigParams, ctrl, est, cache: Path | None = None) -> Pat
 
     tables = data.build_tables(design, ctrl, est)
     key_src = data.dims_header(tables) + data.data_source(tables, "")
-    key_src += "".join(_runtime_text(n) for n in RUNTIME) + c_compiler() + CFLAGS
+    key_src += "".join(_runtime_text(n) for n in RUNTIME + TOOLS) + c_compiler() + CFLAGS
     if hasattr(ctrl, "qp"):  # the QP's matrices and settings live in OSQP's workspace
         key_src += ctrl.qp.A.tobytes().hex() + ctrl.qp.H.tobytes().hex()
         key_src += json.dumps(ctrl.cfg.osqp, sort_keys=True)
