@@ -14,6 +14,8 @@ Pederhly (heli 1-2, PD pitch steps, no travel loop): leave-one-log-out.
 To keep the cost of these tests within minutes, the fits use shooting
 segments of 2 s every STRIDE_S seconds (part of the data) and the scores use
 every log in full; the figures in the comments were measured this way.
+Measured cost on the shared 2-core machine (load 4-7): the two-session fit
+284 s, part 1 alone 257 s, Pederhly with its ten folds 287 s.
 """
 
 from __future__ import annotations
