@@ -151,6 +151,13 @@ class Evaluation:
         return np.concatenate([b[0] for b in self.blocks] + [np.zeros(0)])
 
     @property
+    def finite(self) -> bool:
+        """Whether the residuals and every Gauss-Newton block are finite."""
+        parts = [self.r] + [a for a in (self.A, self.B, self.C, self.gx, self.gz)
+                            if a is not None] + [b for blk in self.blocks for b in blk]
+        return all(np.isfinite(a).all() for a in parts)
+
+    @property
     def cost(self) -> float:
         """Half the weighted sum of squares; inf when the simulation did not stay finite."""
         if not np.isfinite(self.r).all():
@@ -449,6 +456,10 @@ def _lm(prob: _Problem, z, x0e, say, lam: float = 1e-3):
     """
     cfg = prob.cfg
     ev = prob.evaluate(z, x0e, True)
+    if not ev.finite:
+        raise SolverError("the fit diverged (non-finite residuals or sensitivities at its "
+                          "start); fix some parameters (--free) or give a better start",
+                          "diverged")
     cost = ev.cost
     nu = 2.0
     converged = False
@@ -481,10 +492,13 @@ def _lm(prob: _Problem, z, x0e, say, lam: float = 1e-3):
             trial = prob.evaluate(z_new, x_new, False)
             c2 = trial.cost
             if c2 < cost and pred > 0:
-                rho = (cost - c2) / pred
-                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
-                nu = 2.0
-                break
+                ev_new = prob.evaluate(z_new, x_new, True)
+                # a point where the sensitivities overflow is no iterate: a failed step
+                if ev_new.finite:
+                    rho = (cost - c2) / pred
+                    lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+                    nu = 2.0
+                    break
             lam *= nu
             nu *= 2.0
             if lam > 1e8:
@@ -492,7 +506,7 @@ def _lm(prob: _Problem, z, x0e, say, lam: float = 1e-3):
         rel = (cost - c2) / max(cost, 1e-300)
         z, x0e, cost = z_new, x_new, c2
         say(f"  iteration {it:2d}: cost {cost:.6g}, lambda {lam:.1e}")
-        ev = prob.evaluate(z, x0e, True)
+        ev = ev_new
         if rel < cfg.ftol or np.max(np.abs(dz)) < 1e-10:
             converged = True
             break
@@ -545,8 +559,9 @@ def solve(base: RigParams, exps: list[xp.Experiment], cfg: FitConfig | None = No
     x0e = _warm_states(prob, warm)
     iters, conv, lam = 0, False, 1e-3
     for stage in range(1 + max(cfg.reweight, 0)):
-        # a re-weighted stage starts next to the last minimum: with its damping
-        z, x0e, it, conv, ev, lam = _lm(prob, z, x0e, say, lam)
+        # a re-weighted stage starts next to the last minimum: with its damping,
+        # unless that ended large (no step found), then afresh
+        z, x0e, it, conv, ev, lam = _lm(prob, z, x0e, say, min(lam, 1e-3))
         iters += it
         r = ev.r
         if not (np.isfinite(r).all() and np.isfinite(z).all()):
