@@ -58,7 +58,8 @@ def test_parameters_carry_their_range(md, heli_fmu):
         if hi is not None:
             assert start <= float(real.get("max"))
         seen += 1
-    assert seen == len(model.THETA_FIELDS)
+    # every model parameter, but tau_m: a constant in an FMU exported without the lag
+    assert seen == len(model.THETA_FIELDS) - 1
     assert root.find(".//ScalarVariable[@name='Kf']/Real").get("min") is not None
     # fmpy's own check of the description (ranges, starts within them) finds nothing
     assert validate_fmu(str(heli_fmu)) == []
