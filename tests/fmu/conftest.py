@@ -37,6 +37,10 @@ def lag_fmu(fmu_dir, lag_params):
     return export_fmu(lag_params, fmu_dir / "lag.fmu").path
 
 
+#: Every Recorder made in this process (see Recorder.__init__).
+_RECORDERS: list = []
+
+
 class Recorder:
     """fmi2 callbacks whose logger keeps (status, category, message)."""
 
@@ -53,7 +57,10 @@ class Recorder:
         self.messages: list[tuple[int, str, str]] = []
 
         def log(env, name, status, category, message):
-            self.messages.append((status, category.decode(), message.decode()))
+            # never raise inside a ctypes callback (an exception there only reaches
+            # sys.unraisablehook, mid-call in the FMU)
+            self.messages.append((status, (category or b"").decode(errors="replace"),
+                                  (message or b"").decode(errors="replace")))
 
         self.cb = fmi2CallbackFunctions()
         self._log = fmi2CallbackLoggerTYPE(log)
@@ -61,6 +68,10 @@ class Recorder:
         self.cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self.cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         addLoggerProxy(byref(self.cb))
+        # fmpy's logger proxy keeps the last logger it wrapped in one global, and every
+        # proxied callback set (fmpy's default one too) calls that logger: a recorder
+        # freed after its test would leave a dangling callback there, so none is freed
+        _RECORDERS.append(self)
 
     def errors(self) -> list[str]:
         return [m for s, _, m in self.messages if s >= 3]
