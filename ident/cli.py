@@ -97,15 +97,16 @@ def _starts(items: list[str]) -> dict[str, float]:
     return out
 
 
-def _prior_terms(items: list[str]) -> dict[str, tuple[float, float]]:
+def _pairs(items: list[str], flag: str, shape: str) -> dict[str, tuple[float, float]]:
+    """``NAME=A:B`` items of a repeatable option as {name: (a, b)}; ConfigError names it."""
     out = {}
     for it in items:
         try:
             name, rng = it.split("=")
-            mean, sd = (float(v) for v in rng.split(":"))
+            a, b = (float(v) for v in rng.split(":"))
         except ValueError:
-            raise ConfigError(f"--prior-term {it!r}: expected NAME=MEAN:SD") from None
-        out[name.strip()] = (mean, sd)
+            raise ConfigError(f"{flag} {it!r}: expected {shape}") from None
+        out[name.strip()] = (a, b)
     return out
 
 
@@ -113,18 +114,6 @@ def _parse_free(text: str | None) -> tuple[str, ...] | None:
     if text is None:
         return None
     return tuple(s.strip() for s in text.split(",") if s.strip())
-
-
-def _bounds(items: list[str]) -> dict[str, tuple[float, float]]:
-    out = {}
-    for it in items:
-        try:
-            name, rng = it.split("=")
-            lo, hi = (float(v) for v in rng.split(":"))
-        except ValueError:
-            raise ConfigError(f"--bound {it!r}: expected NAME=LOW:HIGH") from None
-        out[name.strip()] = (lo, hi)
-    return out
 
 
 def _cmd_fit(a) -> int:
@@ -163,14 +152,16 @@ def _cmd_fit(a) -> int:
         say(f"elevation offset reference from the IMU: {val:+.4f} rad")
     map_prior = None
     if a.prior == "on":
-        map_prior = prior.with_overrides(prior.default_prior(rig), _prior_terms(a.prior_term))
+        terms = _pairs(a.prior_term, "--prior-term", "NAME=MEAN:SD")
+        map_prior = prior.with_overrides(prior.default_prior(rig), terms)
     elif a.prior_term:
         raise ConfigError("--prior-term needs --prior on")
     session_offsets = (len(sessions) > 1 if a.session_offsets is None
                        else a.session_offsets == "on")
     cfg = problem.FitConfig(segment_s=a.segment, max_iter=a.max_iter,
                             hover=not a.no_hover, offset_ref=offset_ref, progress=say,
-                            bounds=_bounds(a.bound), travel_rate_max=a.max_travel_rate,
+                            bounds=_pairs(a.bound, "--bound", "NAME=LOW:HIGH"),
+                            travel_rate_max=a.max_travel_rate,
                             arm_rotation=a.arm_rotation == "on", prior=map_prior,
                             session_offsets=session_offsets,
                             segment_stride_s=a.segment_stride, start=_starts(a.start))

@@ -69,7 +69,17 @@ CONTROLLERS = {
     "lqr": lambda d: [_linear("lqr", baseline.LQR(d))],
     "lqri": lambda d: [_linear("lqri", baseline.LQRI(d)), _linear("lqr", baseline.LQR(d))],
     "mpc": lambda d: [_mpc(d), _linear("lqr", baseline.LQR(d))],
+    # the exported C controllers (mpc.cexport, built once per design): their own chain
+    # (plan -> LQR -> hover) runs inside the C step; the Python LQR backs a failed call
+    "mpc-c": lambda d: [_c_stage("mpc-c", d), _linear("lqr", baseline.LQR(d))],
+    "lqri-c": lambda d: [_c_stage("lqri-c", d), _linear("lqr", baseline.LQR(d))],
 }
+
+
+def _c_stage(name: str, design: hparams.RigParams) -> server.Stage:
+    from mpc.cexport.factory import c_controller
+
+    return _linear(name, c_controller(name, design))
 ESTIMATORS = ("encoders", "kalman")
 
 

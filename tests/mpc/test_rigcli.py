@@ -51,6 +51,25 @@ def test_registry_builds_each_chain_with_the_last_resort():
         rigcli.build_chain("pid", design)
 
 
+@pytest.mark.slow
+def test_c_controllers_answer_as_the_python_ones():
+    # the exported C LQR+I in the server's chain gives the Python law's voltages: the C
+    # and Python forms of one design (equality to 1e-12 V in tests/cexport), in flight
+    # about hover (the C does not shape references near the table: see mpc.envelope)
+    design = params.preset("report_2019")
+    py = rigcli.build_chain("lqri", design)[0]
+    c = rigcli.build_chain("lqri-c", design)
+    assert [s.name for s in c] == ["lqri-c", "lqr", "hover", "zero"]
+    rng = np.random.default_rng(5)
+    for k in range(50):
+        x = rng.normal(0.0, 0.05, 6)
+        x[2] -= design.e_offset  # encoder elevation about the true horizontal
+        r = np.array([0.1, 0.02, 0.0, 0.0])
+        u_py = np.asarray(py.step(k * 0.002, x, r), dtype=float)
+        u_c = np.asarray(c[0].step(k * 0.002, x, r), dtype=float)
+        np.testing.assert_allclose(u_c, u_py, rtol=0, atol=1e-9)  # rounding of one law
+
+
 def test_references_from_csv(tmp_path):
     good = tmp_path / "r.csv"
     good.write_text("t,p_ref,e_dot_ref\n0,0,0\n1,0.2,0.1\n3,0.2,-0.1\n")
