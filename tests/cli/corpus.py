@@ -21,12 +21,15 @@ import numpy as np
 from hw import log as hwlog
 
 
-def snapshot(root: Path) -> dict[str, str]:
-    """Every path under ``root`` -> content hash, "dir" or the link target."""
+def snapshot(root: Path, skip: Path | None = None) -> dict[str, str]:
+    """Every path under ``root`` (but ``skip`` and below) -> content hash, "dir" or the
+    link target."""
     out = {}
-    for dirpath, dirnames, names in os.walk(root):
+    for dirpath, dirnames, names in os.walk(root, followlinks=False):
         for n in dirnames + names:
             p = Path(dirpath, n)
+            if skip is not None and (p == skip or skip in p.parents):
+                continue
             rel = str(p.relative_to(root))
             if p.is_symlink():
                 out[rel] = "link:" + os.readlink(p)

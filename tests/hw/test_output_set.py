@@ -10,7 +10,6 @@ each case the tree outside the output is snapshot before and after.
 from __future__ import annotations
 
 import errno
-import hashlib
 import json
 import math
 import os
@@ -28,26 +27,9 @@ from hypothesis import strategies as st
 
 from hw import files, params
 from hw.errors import ConfigError, OutputError
+from tests.cli.corpus import snapshot
 
 KIND = "test output"
-
-
-def snapshot(root: Path, skip: Path | None = None) -> dict[str, str]:
-    """Every path under ``root`` -> content hash (files), "dir" or the link target."""
-    out = {}
-    for dirpath, dirnames, names in os.walk(root, followlinks=False):
-        for n in dirnames + names:
-            p = Path(dirpath, n)
-            if skip is not None and (p == skip or skip in p.parents):
-                continue
-            rel = str(p.relative_to(root))
-            if p.is_symlink():
-                out[rel] = "link:" + os.readlink(p)
-            elif p.is_dir():
-                out[rel] = "dir"
-            else:
-                out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 def _make_target(root: Path, state: str) -> Path:
