@@ -176,7 +176,12 @@ def load(path: str | os.PathLike, *, check: bool = True, allow_glitches: bool = 
         from hw.rig import session  # lazy: hw.rig imports this module
 
         # a rig session is written in blocks (a crash loses at most the last one)
-        log = session.read(path) if session.is_session(path) else _load_npz(path)
+        if session.is_session(path):
+            # its samples passed the server's packet checks (a malformed, non-finite or
+            # out-of-range datagram is dropped, never logged); lost packets are gaps in
+            # its time and a killed session may hold no sample: both are its record
+            return session.read(path)
+        log = _load_npz(path)
     elif path.suffix == ".csv":
         log = _load_csv(path)
     else:

@@ -95,13 +95,9 @@ class FitResult:
         hi = {p.name: p.ci_high for p in ps}
         out = {"provenance": prov, "std_err": se, "ci95_low": lo, "ci95_high": hi}
         if len(self.solution.sessions) > 1:
-            out["session_e_offset"] = {_toml_key(k): v
-                                       for k, v in self.solution.session_offsets.items()}
+            # the TOML writer (tomli-w) quotes a session name as a key needs
+            out["session_e_offset"] = dict(self.solution.session_offsets)
         return out
-
-
-def _toml_key(name: str) -> str:
-    return '"' + name.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
     def table(self) -> list[dict]:
         """The estimates as rows (name, value, unit, std_err, ci95_low, ci95_high, rel_std_pct,

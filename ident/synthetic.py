@@ -35,6 +35,9 @@ def synthetic_rig(*, friction: bool = True) -> RigParams:
                      k_pitch=0.04, c_p=0.004 if friction else 0.0,
                      c_e=0.02 if friction else 0.0, c_lambda=0.01 if friction else 0.0,
                      k_cf=1.0,
+                     # without its stops: the excitation flights dip below the table, and
+                     # the fit identifies no contact (it cuts the samples on the table)
+                     k_stop=0.0,
                      name="synthetic")
 
 
@@ -58,16 +61,13 @@ class ExcitationFlight:
 
     dt = sim.PLANT_DT
 
-    def __init__(self, duration: float, seed: int, vs_hover: float = 8.0,
-                 e_start: float = 0.0):
+    def __init__(self, duration: float, seed: int, vs_hover: float = 8.0):
         rng = np.random.default_rng(seed)
         self.t = np.arange(int(round(duration / self.dt)) + 1) * self.dt
         self.ex_vs = _multisine(self.t, rng, 0.1, 4.0, 12, 0.6)
         self.ex_vd = _multisine(self.t, rng, 0.1, 5.0, 14, 0.8)
         steps = rng.uniform(-0.25, 0.25, int(duration // 4) + 2)
-        # elevation steps about the reading at the start (the loop sees the encoder):
-        # the flight stays clear of the table and the upper stop
-        self.e_ref = e_start + steps[(self.t // 4).astype(int)]
+        self.e_ref = steps[(self.t // 4).astype(int)]
         travel = rng.uniform(-0.6, 0.6, int(duration // 6) + 2)
         self.lam_ref = travel[(self.t // 6).astype(int)]
         self.vs_hover = vs_hover
@@ -92,7 +92,7 @@ def make_log(params: RigParams | None = None, *, duration: float = 30.0, seed: i
     encoder noise added to p, e, lambda, rad (0 = noise-free).
     """
     params = params or synthetic_rig()
-    ctl = ExcitationFlight(duration, seed, e_start=-params.e_offset)
+    ctl = ExcitationFlight(duration, seed)
     cfg = sim.RunConfig(duration=duration, e0=-params.e_offset, seed=seed,
                         name=f"synthetic-{seed}")
     log = sim.run(params, ctl, cfg)

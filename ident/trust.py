@@ -71,9 +71,10 @@ def result_problems(result) -> list[str]:
     out = []
     sol = result.solution
     if not sol.converged:
-        out.append(f"the solver stopped without converging (the last stage reached the "
-                   f"iteration cap, --max-iter; {sol.iterations} iterations in all); the "
-                   f"estimates are not a minimum")
+        out.append(f"the fit did not converge (the solver stopped without converging at "
+                   f"the iteration cap, --max-iter; {sol.iterations} iterations in all; the "
+                   f"estimates are not a minimum): raise --max-iter, or accept it with "
+                   f"--accept-unconverged")
     bad = [p.name for p in result.stats.params
            if not (math.isfinite(p.std_err) and p.std_err > 0
                    and math.isfinite(p.ci_low) and math.isfinite(p.ci_high)

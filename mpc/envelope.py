@@ -178,3 +178,36 @@ def shape_reference(r, meas, env):
     out[Ref.E] = e_c if abs(d_e) <= e_step else e_s
     out[Ref.LAMBDA] = r[Ref.LAMBDA] if abs(d_lam) <= step else lam_s
     return out
+
+
+#: The envelope that shapes nothing: every reference passes unchanged.
+OPEN = Envelope(p_max=math.inf, e_min=-math.inf, e_max=math.inf, e_dot_max=math.inf,
+                e_gain=E_GAIN, travel_step=math.inf, e_step=math.inf)
+
+
+def unshaped(ctrl):
+    """``ctrl`` with its law alone: no reference shaping and no command clamp in the law.
+
+    This is the controller a lab group's Simulink model ran (the rig's
+    amplifier clamps each motor after the logged command), the one a replay
+    of their logs must fly (:mod:`mpc.replay`), and the one the exported C
+    controllers implement today (:mod:`mpc.cexport`, which does not shape
+    references yet). Works on the baseline laws (PD, LQR, LQR+I), the MPC and
+    the travel controllers; returns ``ctrl``, changed in place. Bad samples are
+    still held (:mod:`mpc.guard`).
+    """
+    from dataclasses import replace
+
+    ctrl.envelope = OPEN
+    if hasattr(ctrl, "_env"):  # the MPC's own copy of the vector
+        ctrl._env = OPEN.as_vector()
+    law = getattr(ctrl, "law", None)
+    if law is not None and hasattr(law, "ref_env"):
+        ctrl.law = replace(law, ref_shape=None, ref_env=OPEN.as_vector(), v_limits=None)
+    if hasattr(ctrl, "_hold"):  # the bad-sample hold keeps its hover, without the clamp
+        ctrl._hold.v_min, ctrl._hold.v_max = -math.inf, math.inf
+    if getattr(ctrl, "inner", None) is not None:
+        unshaped(ctrl.inner)
+    if hasattr(ctrl, "reset"):
+        ctrl.reset()
+    return ctrl

@@ -36,6 +36,7 @@ from hw.params import RigParams
 from hw.references import REF_NAMES, Profile, References
 from hw.sim import MEAS_NAMES, PLANT_DT, NativePlant, RunConfig, run_loop
 from mpc import baseline
+from mpc.envelope import unshaped
 
 #: The group's hover sum voltage (the 17 Oct 2020 KSteinsland logs' Vs_tilde = Vs - 7.5 V).
 VS0_KSTEINSLAND = 7.5
@@ -100,12 +101,14 @@ def group_design(vs0: float = VS0_KSTEINSLAND, base: str | RigParams = "report_2
 
 def make_controller(kind: str, design: RigParams, Q=None, R=None):
     """The report's LQR (``"lqr"``) or LQR+I (``"lqri"``) on ``design`` at the plant rate."""
+    # the group's law alone: their Simulink model shaped no reference and logged the
+    # command before the amplifier's clamp (mpc.envelope.unshaped)
     if kind == "lqr":
-        return baseline.LQR(design, baseline.Q_REPORT if Q is None else Q,
-                            baseline.R_REPORT if R is None else R, dt=PLANT_DT)
+        return unshaped(baseline.LQR(design, baseline.Q_REPORT if Q is None else Q,
+                                     baseline.R_REPORT if R is None else R, dt=PLANT_DT))
     if kind == "lqri":
-        return baseline.LQRI(design, baseline.Q_REPORT_I if Q is None else Q,
-                             baseline.R_REPORT if R is None else R, dt=PLANT_DT)
+        return unshaped(baseline.LQRI(design, baseline.Q_REPORT_I if Q is None else Q,
+                                      baseline.R_REPORT if R is None else R, dt=PLANT_DT))
     raise ConfigError(f"unknown controller {kind!r}; choose one of {CONTROLLERS}")
 
 

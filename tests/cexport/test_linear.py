@@ -7,6 +7,7 @@ import pytest
 
 from hw.sim import NativePlant, run, run_loop
 from mpc import baseline
+from mpc.envelope import unshaped
 from mpc.travel import TravelLQR
 from tests.cexport.conftest import scenario_setup
 
@@ -27,7 +28,9 @@ def _commands(log, plant):
 @pytest.mark.parametrize("name", PITCH_LOOPS)
 def test_lqri_equals_python_over_60s(name, c_ctrl):
     sc, plant, design, rc = scenario_setup(name)
-    py = run(plant, baseline.LQRI(design), rc)  # heli-compare's (compiled) loop
+    # heli-compare's (compiled) loop; the C does not shape references to the envelope
+    # yet (mpc.envelope): it equals the law without that shaping
+    py = run(plant, unshaped(baseline.LQRI(design)), rc)
     c = c_ctrl(design, baseline.LQRI(design))
     lc = run_loop(NativePlant(plant), plant, c, rc)
     np.testing.assert_allclose(_commands(lc, plant), _commands(py, plant), rtol=0, atol=TOL_V)
@@ -56,7 +59,7 @@ def test_lqr_and_the_c_rate_filter_equal_python(c_ctrl):
     """The LQR without integrator, fed by the C estimator half (its own rate filter on
     the encoder angles) instead of the loop's filtered rates."""
     sc, plant, design, rc = scenario_setup("pitch_erate_large")
-    py = run(plant, baseline.LQR(design), rc)
+    py = run(plant, unshaped(baseline.LQR(design)), rc)  # the C shapes no reference yet
     est, c = c_ctrl(design, baseline.LQR(design)).loop_pair()
     lc = run_loop(NativePlant(plant), plant, c, rc, estimator=est)
     np.testing.assert_allclose(_commands(lc, plant), _commands(py, plant), rtol=0, atol=TOL_V)

@@ -8,6 +8,7 @@ import pytest
 from hw.sim import NativePlant, run, run_loop
 from mpc.compare import controllers
 from mpc.design import OSQP_SETTINGS, MpcConfig
+from mpc.envelope import unshaped
 from tests.cexport.conftest import scenario_setup
 
 #: Same QP data (the generated workspace is the Python one's), same OSQP code,
@@ -20,7 +21,9 @@ TOL_V = 1e-6
 def _both(name, duration, cfg=None, c_ctrl=None):
     """(Python log, C log, Python MPC, C MPC) of one scenario of heli-compare."""
     sc, plant, design, rc = scenario_setup(name, duration)
-    py, _ = controllers(sc, design, cfg)
+    # the C MPC does not shape references to the envelope yet (mpc.envelope): it equals
+    # the Python MPC without that shaping
+    py = unshaped(controllers(sc, design, cfg)[0])
     fresh, _ = controllers(sc, design, cfg)  # exported before any solve
     c = c_ctrl(design, fresh)
     lp = run(plant, py, rc)

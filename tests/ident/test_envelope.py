@@ -48,7 +48,12 @@ def test_each_session_gets_its_own_offset(two_sessions, tmp_path):
     # each log is scored with its own session's offset
     assert fitting.session_params(res.solution, fitting.experiments(two_sessions)[1]).e_offset \
         == offs["tue"]
-    assert res.toml_tables()["session_e_offset"] == {'"mon"': offs["mon"], '"tue"': offs["tue"]}
+    assert res.toml_tables()["session_e_offset"] == {"mon": offs["mon"], "tue": offs["tue"]}
+    # and the parameter file reads them back by name (the TOML writer quotes keys)
+    import tomllib
+
+    back = tomllib.loads(report.params_toml(res))
+    assert back["session_e_offset"] == {"mon": offs["mon"], "tue": offs["tue"]}
     # the report holds the hover map and stats.json the sessions and the per-band hover check
     rep = report.write_report(res, fitting.experiments(two_sessions), tmp_path / "rep")
     assert (rep / "hover_map.png").stat().st_size > 10_000  # a drawn figure, not an empty file
@@ -184,9 +189,10 @@ def test_unconverged_fit_exits_1_and_says_so_last(npz, tmp_path, capsys):
     assert cli.main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert "did not converge" in err[-1] and "--accept-unconverged" in err[-1]
-    assert "converged = false" in out.read_text()
+    assert not out.exists()  # an untrusted fit writes nothing
     assert cli.main(argv + ["--accept-unconverged"]) == 0
     assert "accepted" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert "converged = false" in out.read_text()  # accepted: written, and it says so
 
 
 @pytest.mark.slow

@@ -28,8 +28,7 @@ def test_noise_free_default_structure_is_not_fooled_by_noise_level():
     truth = synthetic.synthetic_rig(friction=False).with_(tau_m=0.0, k_pitch=0.0)
     log = synthetic.make_log(truth, duration=15.0, seed=3, noise=0.0)
     res = fitting.fit([log], "heli_3_10", structure="report")
-    # rad: numerically zero, a thousandth of the 1 mrad encoder noise (measured <= 1.3e-6)
-    assert np.all(res.solution.sigma < 1e-5)
+    assert np.all(res.solution.sigma < 1e-6)  # rad: rounding only
     assert res.params.Kf == pytest.approx(truth.Kf, rel=1e-4)  # exact data, exact model
 
 

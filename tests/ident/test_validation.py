@@ -13,11 +13,8 @@ from hw.errors import ConfigError, SolverError
 from ident import cli, metrics, problem, synthetic, validation
 from ident import experiment as xp
 
-#: Elevation band edges over the synthetic logs' range (encoder rad; true = encoder - 0.5):
-#: below -0.25 true, -0.25 ... -0.1, the horizontal +-0.1, above +0.1.
-EDGES = (0.25, 0.4, 0.6)
-#: Index of the band about the true horizontal among the elevation bands.
-HORIZONTAL = 2
+#: Elevation band edges over the synthetic logs' range (encoder rad).
+EDGES = (-0.02, 0.03, 0.1)
 
 
 @pytest.fixture(scope="module")
@@ -45,21 +42,19 @@ def test_bands_partition_the_windows_and_session_matches_pooled(sessions):
 def test_a_model_wrong_away_from_hover_fails_in_the_low_bands(sessions):
     truth = synthetic.synthetic_rig()
     # an elevation spring about the true horizontal (encoder 0.5 rad here): its torque
-    # k_elev sin(e) grows away from it (the logs fly encoder 0.16 ... 0.91 rad)
+    # k_elev sin(e) grows the lower the logs fly (encoder -0.06 ... 0.34 rad)
     wrong = truth.with_(k_elev=0.3)
     good = validation.score(truth, sessions, e_edges=EDGES)
     bad = validation.score(wrong, sessions, e_edges=EDGES)
     ebands = [i for i, b in enumerate(bad.bands) if b.kind == "elevation"]
     assert all(bad.bands[i].n_windows >= validation.MIN_WINDOWS for i in ebands)
     for i in ebands:
-        # the truth predicts the 0.5 s elevation change in every band (1 mrad noise limits
-        # it: measured 85-91 %)
-        assert good.bands[i].ahead_change[xp.OUT_E] > 80.0
+        # the truth predicts the 0.5 s elevation change in every band (1 mrad noise: ~90 %)
+        assert good.bands[i].ahead_change[xp.OUT_E] > 85.0
     fits = [bad.bands[i].ahead_change[xp.OUT_E] for i in ebands]
-    # the wrong model is worst in the lowest band, the farthest from the horizontal, and
-    # best about the horizontal (measured 72 / 85 / 88 / 84 %); a 10-point gap is far
-    # outside band-to-band noise
-    assert fits[0] < fits[HORIZONTAL] - 10.0
+    # the wrong model is worst in the lowest band and best nearest the horizontal
+    # (measured 59 / 65 / 78 / 82 %); a 10-point gap is far outside band-to-band noise
+    assert fits[0] < fits[-1] - 10.0
     assert bad.worst_band() is bad.bands[ebands[0]]
     # pooled over all sessions the wrong model still looks fair: the bands show where
     assert bad.overall.ahead_change[xp.OUT_E] > fits[0] + 5.0

@@ -169,9 +169,11 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
 
 def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
     out = tmp_path / "fit.toml"
-    # a small fit: the three parameters this flight excites best, geometry anchored
+    # a small fit: the three parameters this flight excites best, geometry anchored;
+    # the data alone (the prior is for real rigs, whose truth is not known)
     rc = ident_cli.main(["fit", lqri_flight.session.meta["source"], "--rig", "report_2019",
-                         "--free", "Kf,J_p,J_e", "--out", str(out), "--json"])
+                         "--free", "Kf,J_p,J_e", "--prior", "off", "--out", str(out),
+                         "--json"])
     assert rc == 0
     est = json.loads(capsys.readouterr().out)["estimates"]
     for name, e in est.items():
