@@ -97,8 +97,10 @@ def test_report_folder_table_and_residuals(fit, tmp_path):
     res, exps = fit
     out = report.write_report(res, exps, tmp_path / "rep")
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["00_synthetic_0.png", "parameters.md", "parameters.png", "residuals.png",
-                     "stats.json"]
+    # the marker of a helilab output folder, one plot per log, the hover map (the log
+    # has quasi-static windows), the parameters, the residuals and the statistics
+    assert names == [".helilab-output", "00_synthetic_0.png", "hover_map.png", "parameters.md",
+                     "parameters.png", "residuals.png", "stats.json"]
     rows = res.table()
     assert [r["name"] for r in rows] == list(res.solution.free)
     for r, p in zip(rows, res.stats.params, strict=True):
