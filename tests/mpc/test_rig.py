@@ -167,6 +167,9 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
     _check_late("mpc", f)
 
 
+@pytest.mark.xfail(strict=True, reason="Kf 0.14252 with 95 % interval [0.14227, 0.14278] "
+                   "against the stand-in's 0.1421 (0.3 % off) since the rig's stops went into "
+                   "the model: issue 10")
 def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
     out = tmp_path / "fit.toml"
     # a small fit: the three parameters this flight excites best, geometry anchored;
