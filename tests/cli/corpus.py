@@ -20,6 +20,23 @@ import numpy as np
 
 from hw import log as hwlog
 
+#: A CSV layout of the canonical signals; ``{extra}`` takes top-level lines, ``{signals}``
+#: more [signals] lines.
+CSV_LAYOUT = """\
+name = "corpus"
+format = "csv"
+required = ["t", "p", "e", "lambda", "Vs", "Vd"]
+{extra}
+[signals]
+t = "t"
+p = "p"
+e = "e"
+lambda = "lambda"
+Vs = "Vs"
+Vd = "Vd"
+{signals}
+"""
+
 
 def snapshot(root: Path, skip: Path | None = None) -> dict[str, str]:
     """Every path under ``root`` (but ``skip`` and below) -> content hash, "dir" or the

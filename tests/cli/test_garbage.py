@@ -17,6 +17,7 @@ from hw import logio
 from hw.errors import LogFormatError
 from ident import cli as ident_cli
 from ident import synthetic
+from tests.cli.corpus import CSV_LAYOUT as CORPUS_CSV_LAYOUT
 from tests.cli.corpus import Case, run_case, save_npz
 
 N_BAD = 337  # the first bad sample of every corruption (not 0: the search must find it)
@@ -46,17 +47,8 @@ def clean() -> dict[str, np.ndarray]:
     return {"t": lg.t, **{k: lg[k] for k in ("p", "e", "lambda", "Vs", "Vd", "Vf", "Vb")}}
 
 
-CSV_LAYOUT = """name = "garbage"
-format = "csv"
-required = ["t", "p", "e", "lambda", "Vs", "Vd"]
-[signals]
-t = "t"
-p = "p"
-e = "e"
-lambda = "lambda"
-Vs = "Vs"
-Vd = "Vd"
-"""
+#: The canonical CSV layout of the corpus, as it is.
+CSV_LAYOUT = CORPUS_CSV_LAYOUT.format(extra="", signals="")
 
 
 def _write_csv(path, sig: dict[str, np.ndarray]) -> None:

@@ -24,22 +24,7 @@ from ident import cli as ident_cli
 from ident import synthetic
 from mpc import cli as cmp_cli
 from mpc import simcli
-from tests.cli.corpus import Case, clean_signals, run_case, save_npz
-
-CSV_LAYOUT = """\
-name = "corpus"
-format = "csv"
-required = ["t", "p", "e", "lambda", "Vs", "Vd"]
-{extra}
-[signals]
-t = "t"
-p = "p"
-e = "e"
-lambda = "lambda"
-Vs = "Vs"
-Vd = "Vd"
-{signals}
-"""
+from tests.cli.corpus import CSV_LAYOUT, Case, clean_signals, run_case, save_npz
 
 #: Layout mutations: (case name, extra top-level lines, extra [signals] lines, key named).
 LAYOUT_MUTATIONS = [
