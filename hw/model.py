@@ -78,7 +78,7 @@ THETA_FIELDS: tuple[str, ...] = (
     "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
     "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
-    "p_stop", "e_stop_low", "e_stop_high", "k_stop",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt",
 )
 THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
 N_THETA = len(THETA_FIELDS)
@@ -144,23 +144,31 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
     # eq. (2b)
     grav = t["g"] * (t["m_c"] * t["l_c"] - 2.0 * t["m_p"] * t["l_h"])
     # ... + an elevation restoring torque about the true horizontal (k_elev, default 0)
-    e_dd = (grav * ca.cos(e) + thrust_sum * t["l_h"] * ca.cos(p)
+    # the thrust acts at pitch p + p_tilt (p_tilt = 0: the report's rotors, level at p = 0)
+    pt = p + t["p_tilt"]
+    e_dd = (grav * ca.cos(e) + thrust_sum * t["l_h"] * ca.cos(pt)
             - t["d_e"] * ed - coulomb(t["c_e"], ed) - t["k_elev"] * ca.sin(e) + d[1]) / t["J_e"]
     # eq. (2c)
-    torque_lam = (thrust_sum * t["l_h"] * ca.sin(p) * ca.cos(e)
+    torque_lam = (thrust_sum * t["l_h"] * ca.sin(pt) * ca.cos(e)
                   - t["d_lambda"] * lamd - coulomb(t["c_lambda"], lamd) + d[2])
     # The arm's rotation about the travel axis (k_cf = 1: Lagrange's equations of
     # a rigid arm whose elevation inertia J_e also turns with the travel, so its
     # travel inertia is J_lambda - J_e sin^2 e): centrifugal torque on the
     # elevation, Coriolis torque on the travel. The report's eq. (2) leaves it
     # out (k_cf = 0); a rig spinning at 1-2 rad/s needs it.
+    # A product of inertia J_xz (masses off the arm line, e.g. the head's centre of mass
+    # below it, the same offset that gives k_elev) adds J_xz sin 2e to the travel inertia:
+    # J(e) = J_lambda - k_cf J_e sin^2 e + k_cf J_xz sin 2e, and Lagrange's equations give
+    # J_e e'' += J'(e) lambda'^2 / 2 and J(e) lambda'' = torque - J'(e) e' lambda'.
     sc = ca.sin(e) * ca.cos(e)
-    e_dd = e_dd - t["k_cf"] * sc * lamd * lamd
+    c2 = ca.cos(2.0 * e)
+    e_dd = e_dd - t["k_cf"] * (sc - t["J_xz"] * c2 / t["J_e"]) * lamd * lamd
     # the mechanical stops (k_stop = 0: none, the report's model)
     p_dd = p_dd + stop_accel(p, pd, -t["p_stop"], t["p_stop"], t["k_stop"])
     e_dd = e_dd + stop_accel(e, ed, t["e_stop_low"], t["e_stop_high"], t["k_stop"])
-    lam_dd = ((torque_lam + 2.0 * t["k_cf"] * t["J_e"] * sc * ed * lamd)
-              / (t["J_lambda"] - t["k_cf"] * t["J_e"] * ca.sin(e) ** 2))
+    lam_dd = ((torque_lam + 2.0 * t["k_cf"] * (t["J_e"] * sc - t["J_xz"] * c2) * ed * lamd)
+              / (t["J_lambda"] - t["k_cf"] * t["J_e"] * ca.sin(e) ** 2
+                 + t["k_cf"] * t["J_xz"] * ca.sin(2.0 * e)))
     out = [pd, p_dd, ed, e_dd, lamd, lam_dd]
     if motor_lag:
         out += [(u_sat[0] - vf) / t["tau_m"], (u_sat[1] - vb) / t["tau_m"]]

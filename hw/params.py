@@ -54,6 +54,11 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
     "e_stop_high": ("rad", "true elevation of the upper stop", "angle"),
     "k_stop": ("1/(rad s^2)", "stiffness of the stops: contact acceleration k_stop pen^2 at a "
                "penetration pen (see hw.model.stop_accel); 0 = no stops", "nonneg"),
+    "J_xz": ("kg m^2", "product of inertia of the arm in its elevation plane (masses off the "
+             "arm line): a centrifugal torque k_cf J_xz cos(2e) lambda'^2 on the elevation; "
+             "0 = none", "any"),
+    "p_tilt": ("rad", "tilt of the rotors' thrust axis at a zero pitch reading: the thrust "
+               "acts at pitch p + p_tilt on the elevation and travel; 0 = none", "angle"),
 }
 
 #: The rig's elevation stops, rad: the true elevation stays within +-E_STOP.
@@ -65,7 +70,7 @@ TOML_KEYS: tuple[str, ...] = (
     "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
     "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
-    "p_stop", "e_stop_low", "e_stop_high", "k_stop",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt",
 )
 
 
@@ -113,6 +118,10 @@ class RigParams:
     e_stop_low: float = -0.56
     e_stop_high: float = 0.6
     k_stop: float = 2.0e4
+    # The arm's geometry beyond the point masses on one line (see hw.model): both 0 in
+    # the lab report's model.
+    J_xz: float = 0.0
+    p_tilt: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -134,11 +143,11 @@ class RigParams:
                 raise ConfigError(f"RigParams.{f.name} must lie in (-pi/2, pi/2) rad, got {value}")
         if self.v_min >= self.v_max:
             raise ConfigError(f"RigParams.v_min must be < v_max, got {self.v_min} >= {self.v_max}")
-        if self.k_cf * self.J_e * math.sin(E_STOP) ** 2 >= self.J_lambda:
+        if self.k_cf * (self.J_e * math.sin(E_STOP) ** 2 + abs(self.J_xz)) >= self.J_lambda:
             raise ConfigError(f"RigParams.k_cf: the travel inertia J_lambda - k_cf J_e sin^2 e "
-                              f"must stay positive up to the elevation stops (|e| < {E_STOP} "
-                              f"rad), got k_cf={self.k_cf} with J_e={self.J_e}, "
-                              f"J_lambda={self.J_lambda}")
+                              f"+ k_cf J_xz sin 2e must stay positive up to the elevation stops "
+                              f"(|e| < {E_STOP} rad), got k_cf={self.k_cf} with J_e={self.J_e}, "
+                              f"J_xz={self.J_xz}, J_lambda={self.J_lambda}")
         if self.gravity_torque >= 0.0:
             raise ConfigError(
                 "RigParams: the head must be heavier than the counterweight "
@@ -213,7 +222,7 @@ class RigParams:
         """
         return hover_sum_voltage(self.Kf, self.Kf2, self.l_h, self.gravity_torque, self.k_elev,
                                  np.asarray(e_encoder) + self.e_offset, p, travel_rate,
-                                 self.k_cf, self.J_e)
+                                 self.k_cf, self.J_e, self.J_xz, self.p_tilt)
 
     def with_(self, **changes: float | str) -> RigParams:
         """A copy with some fields changed (validated)."""
@@ -229,19 +238,21 @@ class RigParams:
 
 
 def hover_sum_voltage(Kf, Kf2, l_h, gravity_torque, k_elev, e_true, p=0.0,
-                      travel_rate=0.0, k_cf=0.0, J_e=0.0):
+                      travel_rate=0.0, k_cf=0.0, J_e=0.0, J_xz=0.0, p_tilt=0.0):
     """Sum voltage Vs = Vf + Vb that holds the arm's elevation still, V.
 
     Eq. (2b) with p' = e' = 0 and Vf = Vb = v, the arm turning at
     ``travel_rate`` rad/s: 2 (Kf v + Kf2 v^2) l_h cos p = -gravity_torque cos e
-    + k_elev sin e + k_cf J_e sin e cos e lambda'^2 (the centrifugal torque of
-    :mod:`hw.model`). With Kf2 = 0 and no travel this is eq. (7a) scaled by
-    cos e. Works on floats and numpy arrays alike; the quadratic is solved in
-    the form that stays exact as Kf2 -> 0. NaN where no positive voltage holds the arm.
+    + k_elev sin e + k_cf (J_e sin e cos e - J_xz cos 2e) lambda'^2 (the
+    centrifugal torque of :mod:`hw.model`), with cos(p + p_tilt) for cos p.
+    With Kf2 = 0 and no travel this is eq. (7a) scaled by cos e. Works on
+    floats and numpy arrays alike; the quadratic is solved in the form that
+    stays exact as Kf2 -> 0. NaN where no positive voltage holds the arm.
     """
     torque = (-gravity_torque * np.cos(e_true) + k_elev * np.sin(e_true)
-              + k_cf * J_e * np.sin(e_true) * np.cos(e_true) * np.square(travel_rate))
-    force = torque / (2.0 * l_h * np.cos(p))
+              + k_cf * (J_e * np.sin(e_true) * np.cos(e_true) - J_xz * np.cos(2.0 * e_true))
+              * np.square(travel_rate))
+    force = torque / (2.0 * l_h * np.cos(np.asarray(p) + p_tilt))
     disc = Kf * Kf + 4.0 * Kf2 * force
     with np.errstate(invalid="ignore"):
         v = 2.0 * force / (Kf + np.sqrt(np.where(disc >= 0.0, disc, np.nan)))
@@ -428,9 +439,11 @@ CROSS_RULES: tuple[tuple[str, str], ...] = (
     ("v_min < v_max", "v_min must be < v_max"),
     ("m_c * l_c < 2.0 * m_p * l_h",
      "the head must be heavier than the counterweight (2 m_p l_h > m_c l_c)"),
-    ("k_cf * J_e * sin(E_STOP) * sin(E_STOP) < J_lambda",
-     "the travel inertia J_lambda - k_cf J_e sin^2 e must stay positive up to the "
-     "elevation range |e| < E_STOP"),
+    # |sin 2e| <= 1: a bound on the J_xz share that holds whatever its sign
+    ("k_cf * (J_e * sin(E_STOP) * sin(E_STOP) + J_xz) < J_lambda and "
+     "k_cf * (J_e * sin(E_STOP) * sin(E_STOP) - J_xz) < J_lambda",
+     "the travel inertia J_lambda - k_cf J_e sin^2 e + k_cf J_xz sin 2e must stay positive "
+     "up to the elevation range |e| < E_STOP"),
     ("e_stop_low < e_stop_high", "e_stop_low must be < e_stop_high"),
     ("k_stop <= 0.0 or (-E_STOP < e_stop_low and e_stop_high < E_STOP)",
      "the elevation stops must lie within +-E_STOP rad (the range the model is checked on)"),

@@ -146,3 +146,39 @@ def test_encoder_offset(report):
     assert y[1] == pytest.approx(0.0)  # at rest on the table the encoder reads 0
     x = model.rest_state(report, e_encoder=0.0)
     assert x[model.State.E] == pytest.approx(report.e_offset)  # true = enc + e_offset
+
+
+def test_product_of_inertia_conserves_the_arm_energy(report):
+    # J_xz enters both equations from one kinetic energy, T = J_e e'^2 / 2 + J(e) lambda'^2 / 2
+    # with J(e) = J_lambda - k_cf J_e sin^2 e + k_cf J_xz sin 2e: with no thrust, damping or
+    # friction, T plus the potential of gravity (-grav sin e) and of the restoring torque
+    # (-k_elev cos e) stays constant; a J_xz missing from either equation breaks it
+    p = report.with_(k_cf=1.0, J_xz=0.08, k_elev=0.3, k_stop=0.0, v_min=-1e-9, v_max=0.0)
+    step = model.rk4_step(False)
+    th = model.theta_of(p)
+
+    def energy(x):
+        e, ed, ld = x[2], x[3], x[5]
+        jl = p.J_lambda - p.J_e * np.sin(e) ** 2 + p.J_xz * np.sin(2 * e)
+        return (0.5 * p.J_e * ed**2 + 0.5 * jl * ld**2 - p.gravity_torque * np.sin(e)
+                - p.k_elev * np.cos(e))
+
+    x = np.array([0.0, 0.0, -0.2, 0.3, 0.0, 1.8])
+    e0 = energy(x)
+    for _ in range(1000):  # 2 s at 2 ms
+        x = np.array(step(x, [0.0, 0.0], th, np.zeros(3), 0.002)).ravel()
+    assert abs(x[2] + 0.2) > 0.05  # the arm swung (the test is not of a still arm)
+    # RK4 at 2 ms: relative energy drift ~1e-9 over 2 s of this smooth motion
+    assert energy(x) == pytest.approx(e0, rel=1e-7)
+
+
+@pytest.mark.parametrize("e_true,p_enc,rate", [(-0.3, 0.1, 1.2), (0.2, -0.2, -0.8),
+                                               (0.0, 0.0, 0.0)])
+def test_hover_voltage_holds_the_arm_with_every_term(report, e_true, p_enc, rate):
+    # hw.params.hover_sum_voltage is eq. (2b) at rest with the arm's geometry terms
+    p = report.with_(k_cf=1.0, J_xz=0.05, p_tilt=0.08, k_elev=0.4, Kf2=0.02, k_stop=0.0)
+    vs = p.hover_vs(e_true - p.e_offset, p_enc, rate)
+    f = model.dynamics(False)
+    x = np.array([p_enc, 0.0, e_true, 0.0, 0.0, rate])
+    xdot = np.array(f(x, [vs / 2, vs / 2], model.theta_of(p), np.zeros(3))).ravel()
+    assert abs(xdot[3]) < 1e-12  # no elevation acceleration
