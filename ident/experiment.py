@@ -206,12 +206,16 @@ def lag_states(ex: Experiment, tau: float, v_min: float, v_max: float) -> np.nda
 
 
 def hover_points(ex: Experiment, params, *, window_s: float = 0.5,
-                 e_range: float = 0.02, p_max: float = 0.35,
-                 travel_rate_max: float = 1.0) -> np.ndarray:
+                 e_range: float = 0.02, p_max: float = 0.35, p_range: float = 0.05,
+                 accel_max: float = 0.015, travel_rate_max: float = 1.0) -> np.ndarray:
     """Quasi-static flight windows: rows [mean Vs, mean e_enc, mean p, travel rate], (k, 4).
 
     A window qualifies when it is usable, its elevation moves less than
-    ``e_range`` rad, |p| stays below ``p_max`` rad and neither motor command
+    ``e_range`` rad and accelerates by less than ``accel_max`` rad/s^2 (one
+    volt of Vs accelerates the arm by 0.07-0.3 rad/s^2 on the lab's rigs, so
+    0.015 rad/s^2 is 0.05-0.2 V, 1-3 % of the hover voltage, and 5 sd of the
+    curvature that 1.5e-3 rad encoder steps leave over 0.5 s), |p| stays
+    below ``p_max`` rad and swings by less than ``p_range`` rad, neither motor command
     reaches the clamp (so the mean commanded Vs is the applied one), and the
     travel turns steadily and slower than ``travel_rate_max`` rad/s (the
     centrifugal torque of a turning arm enters the balance, see
@@ -227,9 +231,14 @@ def hover_points(ex: Experiment, params, *, window_s: float = 0.5,
         p = ex.y[sl, OUT_P]
         lam = ex.y[sl, OUT_LAMBDA]
         if not (ex.usable[sl].all() and in_clamp[sl].all() and np.ptp(e) < e_range
-                and np.abs(p).max() < p_max):
+                and np.abs(p).max() < p_max and np.ptp(p) < p_range):
             continue
         tt = ex.t[sl] - ex.t[sl].mean()
+        # still, not just slow: an arm at the top of a swing moves little in the window
+        # but accelerates (its thrust is not the hover thrust); the curvature of a
+        # least-squares quadratic of e(t) is its acceleration
+        if abs(2.0 * np.polyfit(tt, e, 2)[0]) > accel_max:
+            continue
         rate = float(np.dot(tt, lam - lam.mean()) / np.dot(tt, tt))  # least-squares slope
         # steady: the rate changes by less than 20 % over the window (no travel acceleration)
         half = n // 2

@@ -15,14 +15,7 @@ from ident import design as dz
 from ident import synthetic
 from mpc import baseline
 
-pytestmark = [
-    pytest.mark.slow,
-    # open (issue 9): since the streaming solver and the MAP fit went in, the fit of the
-    # part-1-like flight runs to unphysical parameters (J_e 3.1 kg m^2, J_lambda 1.37:
-    # a negative travel inertia), so the comparison has no "before" to compare with
-    pytest.mark.xfail(strict=True, reason="the part-1-like fit runs to unphysical "
-                      "parameters (J_e 3.1 kg m^2): issue 9"),
-]
+pytestmark = pytest.mark.slow
 
 #: The directions a held elevation cannot pin (measured widths 0.21 rad, 0.23 kg m^2,
 #: 0.22 N m s, 0.15 N m from the part-1-like flight).

@@ -122,8 +122,6 @@ def test_cli_validate_groups_print_sessions_and_bands(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="a fold's fit converges to a wrong minimum (held-out "
-                   "elevation -147 %) since the streaming solver and MAP fit went in: issue 9")
 def test_cli_loso_fits_each_fold(tmp_path, capsys):
     truth = synthetic.synthetic_rig()
     paths = []
@@ -131,8 +129,14 @@ def test_cli_loso_fits_each_fold(tmp_path, capsys):
         p = tmp_path / f"syn{s}.npz"
         hwlog.save(synthetic.make_log(truth, duration=10.0, seed=s), p)
         paths.append(str(p))
-    rc = cli.main(["validate", "--loso", "--structure", "lag+pendulum+coulomb", "--group",
-                   "a=native", paths[0], "--group", "b=native", paths[1], "--json"])
+    # the anchor: the rig's geometry without its stops, as the synthetic rig flies (its
+    # excitation dips below the table; with the stops the scoring simulation would land
+    # the arm on a table the flight went through)
+    anchor = tmp_path / "anchor.toml"
+    params.save(params.preset("heli_3_10").with_(k_stop=0.0), anchor)
+    rc = cli.main(["validate", "--loso", "--structure", "lag+pendulum+coulomb", "--rig",
+                   str(anchor), "--group", "a=native", paths[0], "--group", "b=native",
+                   paths[1], "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert [f["held_out"] for f in out["folds"]] == ["a", "b"]
