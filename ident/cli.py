@@ -213,6 +213,8 @@ def _cmd_fit(a) -> int:
                   f"{_fmt(f.ahead_change)}")
         for w in res.stats.warnings:
             print(f"  warning: {w}")
+        for c in res.inconsistent:
+            print(f"  left out of the fit: {c.reason()}")
         print(f"wrote {a.out}" + (f" and {a.report}/" if a.report else ""))
     if not res.solution.converged:
         msg = (f"the fit did not converge in {res.solution.iterations} iterations "
@@ -271,6 +273,8 @@ def _cmd_validate(a) -> int:
               f"{_tri(theirs['ahead_change']):>16s} {_tri(mine['free_run']):>18s}")
     print(f"{'pooled':34s} {_tri(out['pooled']['ahead_change']):>22s} "
           f"{_tri(out['reference_pooled']['ahead_change']):>16s}")
+    for why in out["not_scored"]:
+        print(f"  not pooled: {why}")
     h = out["hover"]
     print(f"hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V "
           f"({100 * h['rel_error']:+.1f} %)")

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hw import params as hwp
-from hw.errors import ConfigError
+from hw.errors import ConfigError, SolverError
 from hw.log import Log
 from hw.params import RigParams
+from ident import consistency, metrics, problem, stats
 from ident import experiment as xp
-from ident import metrics, problem, stats
 
 #: Candidate model structures (free parameters beyond the default set), simplest first.
 STRUCTURES: dict[str, tuple[str, ...]] = {
@@ -30,6 +30,9 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
                                                     "c_lambda"),
     "lag+pendulum+spring": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev"),
     "lag+pendulum+spring+quad": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2"),
+    # + the arm's geometry off one line: its product of inertia (a centrifugal torque on the
+    # elevation of a turning arm) and the rotors' thrust tilt at a zero pitch reading
+    "envelope": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz", "p_tilt"),
 }
 #: Start of the quadratic thrust term after the linear-thrust fit, N/V^2.
 KF2_START = 0.002
@@ -45,7 +48,9 @@ class FitResult:
 
     params: fitted RigParams; solution: the solver's raw result; stats: the
     statistics; log_fits: fit % per fitted log; hover: quasi-static hover
-    check; structure: the name of the model structure (free set).
+    check; structure: the name of the model structure (free set);
+    inconsistent: the logs left out because their commands contradict their
+    motion (:mod:`ident.consistency`).
     """
 
     params: RigParams
@@ -55,6 +60,7 @@ class FitResult:
     hover: dict
     structure: str
     sources: tuple[str, ...]
+    inconsistent: tuple[consistency.Contradiction, ...] = ()
 
     def summary(self) -> dict:
         """Everything as plain JSON-able data."""
@@ -71,6 +77,7 @@ class FitResult:
                                                 sol.samples_per_independent.tolist(),
                                                 strict=True)),
             "warnings": list(self.stats.warnings),
+            "left_out": [c.reason() for c in self.inconsistent],
             "weak_directions": list(self.stats.weak_directions),
             "whiteness": self.stats.whiteness,
             "fit_percent": [f.as_dict() for f in self.log_fits],
@@ -155,6 +162,15 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         name = (structure or "custom") + (" without " + ",".join(pruned) if pruned else "")
         return replace(res, structure=name)
     exps = experiments(logs, cfg.travel_rate_max)
+    bad: list[consistency.Contradiction] = []
+    if cfg.drop_inconsistent:
+        exps, bad = consistency.split(exps, base)
+        for c in bad:
+            if cfg.progress:
+                cfg.progress(f"left out: {c.reason()}")
+        if not exps:
+            raise SolverError(f"nothing to identify: every log's commands contradict its "
+                              f"motion, e.g. {bad[0].reason()}", "inconsistent")
     sol = problem.solve(base, exps, cfg, warm=warm)
     st = stats.compute(sol)
     pruned: list[str] = []
@@ -179,7 +195,8 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     if pruned:
         name += " without " + ",".join(pruned)
     hover = metrics.hover_check(sol.params, exps, offsets=sol.session_offsets)
-    return FitResult(sol.params, sol, st, fits, hover, name, tuple(ex.name for ex in exps))
+    return FitResult(sol.params, sol, st, fits, hover, name, tuple(ex.name for ex in exps),
+                     tuple(bad))
 
 
 def session_params(sol: problem.Solution, ex: xp.Experiment) -> RigParams:
@@ -221,16 +238,23 @@ def validate(params: RigParams, logs: list, *, reference: RigParams | None = Non
              travel_rate_max: float | None = None) -> dict:
     """Fit % of ``params`` on logs (held out), with ``reference`` (default Table 1) beside.
 
-    Returns {"logs": [...per log...], "pooled": ..., "reference": ...}.
+    Returns {"logs": [...per log...], "pooled": ..., "reference": ...}. Every
+    log is scored on its own; the pooled scores and the hover check leave out
+    the logs whose commands contradict their motion (``not_scored``, their
+    reasons; :mod:`ident.consistency`). Raises SolverError when every log does.
     """
     exps = experiments(logs, travel_rate_max)
     ref = reference or hwp.preset("report_2019")
+    ok, bad = consistency.split(exps, params)
+    if not ok:
+        raise SolverError(f"nothing to score: {bad[0].reason()}", "inconsistent")
     return {"params": params.name, "reference": ref.name,
             "logs": [metrics.log_fit(params, ex).as_dict() for ex in exps],
-            "pooled": metrics.pooled_fit(params, exps).as_dict(),
+            "pooled": metrics.pooled_fit(params, ok).as_dict(),
             "reference_logs": [metrics.log_fit(ref, ex).as_dict() for ex in exps],
-            "reference_pooled": metrics.pooled_fit(ref, exps).as_dict(),
-            "hover": metrics.hover_check(params, exps)}
+            "reference_pooled": metrics.pooled_fit(ref, ok).as_dict(),
+            "hover": metrics.hover_check(params, ok),
+            "not_scored": [c.reason() for c in bad]}
 
 
 def demo_logs(n: int = 2, duration: float = 30.0, seed: int = 0) -> list[Log]:

@@ -42,12 +42,12 @@ DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
                                  "d_p", "d_e", "d_lambda")
 #: Parameters the fit can free (the others are geometry, masses and the clamp).
 FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
-                                            "k_elev", "k_cf", "Kf2")
+                                            "k_elev", "k_cf", "Kf2", "J_xz", "p_tilt")
 #: Fitted on a linear scale (may be zero or negative: offsets, the restoring
 #: torque, and damping/friction terms whose absence is a physical answer);
 #: all others (Kf, inertias, lag) are positive and fitted in log space.
 LINEAR = frozenset({"e_offset", "k_pitch", "d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda",
-                    "k_elev", "k_cf", "Kf2"})
+                    "k_elev", "k_cf", "Kf2", "J_xz", "p_tilt"})
 #: Starting values for terms a preset leaves at zero (log space cannot start at 0).
 START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0, "k_elev": 0.0,
          "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
@@ -64,7 +64,8 @@ def default_bounds(base: RigParams) -> dict[str, tuple[float, float]]:
             "tau_m": (0.002, 1.0), "k_pitch": (-2.0, 2.0),
             "c_p": (0.0, 2.0), "c_e": (0.0, 2.0), "c_lambda": (0.0, 2.0),
             "k_elev": (-10.0, 10.0), "Kf2": (0.0, 0.2),
-            "k_cf": (0.0, 0.99 * base.J_lambda / base.J_e)}
+            "k_cf": (0.0, 0.99 * base.J_lambda / base.J_e),
+            "J_xz": (-0.3 * je, 0.3 * je), "p_tilt": (-0.3, 0.3)}
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,8 @@ class FitConfig:
     that model-error residuals sampled every 10 ms do not drown the hover,
     IMU and prior rows; the covariance then uses these weights as the noise
     model.
+    drop_inconsistent: leave out the logs whose commands contradict their
+    motion (:mod:`ident.consistency`); they are listed in the result.
     """
 
     free: tuple[str, ...] = DEFAULT_FREE
@@ -108,6 +111,7 @@ class FitConfig:
     session_offsets: bool = False
     segment_stride_s: float | None = None
     effective_samples: bool = True
+    drop_inconsistent: bool = True
     progress: Callable[[str], None] | None = field(default=None, compare=False)
 
 
@@ -393,7 +397,7 @@ class _Problem:
         off = self.offsets(z)[self.hover_sess]
         # eq. (2b) at rest, with the restoring torque, the thrust curve and the turning arm
         mod = hover_sum_voltage(t["Kf"], t["Kf2"], t["l_h"], grav, t["k_elev"],
-                                e + off, p, rate, t["k_cf"], t["J_e"])
+                                e + off, p, rate, t["k_cf"], t["J_e"], t["J_xz"], t["p_tilt"])
         # where no positive voltage holds the arm at these parameters, the model says 0 V
         # (a finite residual that pulls away from such parameters, instead of a NaN)
         return vs - np.nan_to_num(mod, nan=0.0)

@@ -90,6 +90,8 @@ def print_scores(val: validation.Validation, ref: validation.Validation | None =
         r = f" {_tri(ref.bands[i].ahead_change):>14s}" if side else ""
         print(f"{b.label[:40]:40s} {_tri(b.ahead_change):>20s}{r} {b.n_windows:8d}",
               file=file)
+    for c in val.inconsistent:
+        print(f"not scored: {c.reason()}", file=file)
 
 
 def run(a, read, as_json) -> int:

@@ -24,8 +24,8 @@ import numpy as np
 
 from hw.errors import ConfigError, SolverError
 from hw.params import RigParams
+from ident import consistency, metrics
 from ident import experiment as xp
-from ident import metrics
 
 #: Default elevation band edges, encoder rad (the KSteinsland rig rests at -0.53 and
 #: flies between about -0.4 and 0.1; part 1 near 0.0).
@@ -84,6 +84,8 @@ class Validation:
     sessions: tuple[SessionScore, ...]
     overall: metrics.LogFit
     bands: tuple[BandScore, ...]
+    #: logs not scored: their commands contradict their motion (:mod:`ident.consistency`)
+    inconsistent: tuple[consistency.Contradiction, ...] = ()
 
     def worst_band(self, channel: int = xp.OUT_E) -> BandScore | None:
         """The scored band (all sessions pooled) with the lowest fit of ``channel``."""
@@ -93,7 +95,8 @@ class Validation:
     def as_dict(self) -> dict:
         return {"params": self.params, "overall": self.overall.as_dict(),
                 "bands": [b.as_dict() for b in self.bands],
-                "sessions": [s.as_dict() for s in self.sessions]}
+                "sessions": [s.as_dict() for s in self.sessions],
+                "not_scored": [c.reason() for c in self.inconsistent]}
 
 
 def _edges(edges) -> np.ndarray:
@@ -129,24 +132,34 @@ def band_scores(params: RigParams, exps: list[xp.Experiment], *, e_edges=E_EDGES
     return tuple(out)
 
 
-def score(params: RigParams, sessions: dict[str, list[xp.Experiment]], **band_kw) -> Validation:
+def score(params: RigParams, sessions: dict[str, list[xp.Experiment]], *,
+          consistent_only: bool = True, **band_kw) -> Validation:
     """Per-session and per-band scores of ``params`` (see module doc).
 
     ``sessions`` maps a session name to its experiments (at least one
     session with at least one experiment). ``band_kw`` goes to :func:`band_scores`.
+    Logs whose commands contradict their motion are not scored (no model can
+    explain them); they are listed in ``inconsistent``. ``consistent_only``
+    False scores them too.
     """
     if not sessions or not any(sessions.values()):
         raise ConfigError("validation needs at least one session with logs")
-    per = []
-    for name, exps in sessions.items():
+    per, bad = [], []
+    for name, exps in list(sessions.items()):
         if not exps:
             raise ConfigError(f"session {name!r} has no logs")
+        if consistent_only:
+            exps, b = consistency.split(exps, params)
+            bad += b
+            if not exps:
+                raise ConfigError(f"session {name!r}: no log to score: {b[0].reason()}")
+            sessions = sessions | {name: exps}
         per.append(SessionScore(name, tuple(ex.name for ex in exps),
                                 metrics.pooled_fit(params, exps), band_scores(params, exps,
                                                                                **band_kw)))
     every = [ex for exps in sessions.values() for ex in exps]
     return Validation(params.name, tuple(per), metrics.pooled_fit(params, every),
-                      band_scores(params, every, **band_kw))
+                      band_scores(params, every, **band_kw), tuple(bad))
 
 
 @dataclass(frozen=True)
@@ -221,7 +234,8 @@ def loso(sessions: dict[str, list[xp.Experiment]], rig, cfg=None, *,
             continue
         val = score(res.params, {held: sessions[held]}, **band_kw)
         folds.append(Fold(held, names, res.params, val, bool(res.solution.converged)))
-        parts += [metrics.ahead(res.params, ex) for ex in sessions[held]]
+        scored = set(val.sessions[0].logs) if val.sessions else set()
+        parts += [metrics.ahead(res.params, ex) for ex in sessions[held] if ex.name in scored]
     if not parts:
         return CrossValidation(tuple(folds), np.full(3, np.nan))
     y0 = np.vstack([p[0] for p in parts])
