@@ -11,7 +11,7 @@ mean sum voltage is the absolute reference of eq. (7a)/(2b).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -28,6 +28,10 @@ REST_MARGIN = 0.05
 WARMUP_S = 1.0
 #: Samples cut either side of a voltage glitch, s.
 GLITCH_GUARD = 0.1
+#: Samples cut either side of one at a mechanical stop, s: a segment then starts
+#: clear of the contact's bounce (its start rates come from +-30 ms of samples,
+#: :func:`rate_guess`) and holds no sample between two compared ones at the stop.
+STOP_GUARD = 0.1
 
 
 #: The fitted outputs (encoder angles) and their column in y.
@@ -103,6 +107,39 @@ def from_log(log: Log, *, name: str | None = None,
         usable &= ~(np.convolve(fast.astype(float), np.ones(2 * guard + 1), mode="same") > 0)
     meta = dict(log.meta) | {"e_rest": e_rest}
     return Experiment(name or src, log.t.copy(), u, y, usable, float(dt), meta)
+
+
+def cut_stops(ex: Experiment, params, *, offset_known: bool = True) -> Experiment:
+    """``ex`` with every sample where a mechanical stop of ``params`` may act not fitted.
+
+    The fit's model has no stops (:mod:`ident.problem`), so a segment through a
+    contact would bias it. A sample is at a stop when its pitch is at or beyond
+    +-p_stop, or its encoder elevation at or beyond an elevation stop located in
+    encoder angles (e_enc = e - e_offset): by ``params.e_offset`` when
+    ``offset_known`` (e_offset is not fitted), and for the upper stop also by the
+    reading at rest when the log starts on the table (``meta["e_rest"]``, the
+    lower stop, with the upper one e_stop_high - e_stop_low above it: geometry
+    alone; the table itself :func:`from_log` cuts). A fitted offset and no rest
+    reading locate no elevation stop. Samples within :data:`STOP_GUARD` of a
+    sample at a stop are cut too. ``params.k_stop == 0`` (no stops): ``ex``.
+    """
+    if params.k_stop <= 0.0:
+        return ex
+    p, e = ex.y[:, OUT_P], ex.y[:, OUT_E]
+    at = np.abs(p) >= params.p_stop
+    span = params.e_stop_high - params.e_stop_low
+    lows = [float(ex.meta.get("e_rest", np.nan))]  # encoder readings of the lower stop
+    if offset_known:
+        lows.append(params.e_stop_low - params.e_offset)
+        at |= e <= lows[-1]
+    lows = [v for v in lows if np.isfinite(v)]
+    if lows:
+        at |= e >= min(lows) + span  # the lower of the two readings: the safer cut
+    if not at.any():
+        return ex
+    guard = int(round(STOP_GUARD / ex.dt))
+    near = np.convolve(at.astype(float), np.ones(2 * guard + 1), mode="same") > 0
+    return replace(ex, usable=ex.usable & ~near)
 
 
 @dataclass(frozen=True)

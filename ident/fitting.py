@@ -154,7 +154,9 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
                   if " without " in r.structure]
         name = (structure or "custom") + (" without " + ",".join(pruned) if pruned else "")
         return replace(res, structure=name)
-    exps = experiments(logs, cfg.travel_rate_max)
+    # the model fitted has no stops: no segment may run through a contact
+    exps = [xp.cut_stops(ex, base, offset_known="e_offset" not in cfg.free)
+            for ex in experiments(logs, cfg.travel_rate_max)]
     sol = problem.solve(base, exps, cfg, warm=warm)
     st = stats.compute(sol)
     pruned: list[str] = []

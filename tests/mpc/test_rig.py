@@ -167,11 +167,12 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
     _check_late("mpc", f)
 
 
-@pytest.mark.xfail(strict=True, reason="Kf 0.14252 with 95 % interval [0.14227, 0.14278] "
-                   "against the stand-in's 0.1421 (0.3 % off) since the rig's stops went into "
-                   "the model: issue 10")
 def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
     out = tmp_path / "fit.toml"
+    # the joystick flight sets the head on the stand-in's table twice (about 29.8 s and
+    # 31.8 s): the fit, whose model has no stops, must leave those samples out
+    ses = lqri_flight.session
+    assert np.min(ses["e"]) + PLANT.e_offset < PLANT.e_stop_low
     # a small fit: the three parameters this flight excites best, geometry anchored;
     # the data alone (the prior is for real rigs, whose truth is not known)
     rc = ident_cli.main(["fit", lqri_flight.session.meta["source"], "--rig", "report_2019",
