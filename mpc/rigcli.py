@@ -34,6 +34,7 @@ from hw import params as hparams
 from hw import references as R
 from hw.errors import ConfigError, LogFormatError
 from hw.rig import net, server, standin
+from hw.rig import packet as pk
 from mpc import baseline
 from mpc.controller import MpcController, Source
 from mpc.design import MpcConfig
@@ -180,7 +181,7 @@ def _cmd_sim(a) -> int:
                             noise_angle=a.noise_angle, noise_rate=a.noise_rate, imu=a.imu,
                             watchdog_s=a.watchdog_ms / 1e3,
                             safe=(a.safe_voltage, a.safe_voltage), impair=imp, realtime=a.rt,
-                            cpu=a.cpu)
+                            cpu=a.cpu, seq0=a.seq0)
     if a.out and Path(a.out).exists():
         if not a.force:
             raise ConfigError(f"{a.out}: already exists (use --force to replace it)")
@@ -296,6 +297,17 @@ def _nonneg(text: str) -> float:
     return v
 
 
+def _seq(text: str) -> int:
+    try:
+        v = int(text, 0)
+    except ValueError:
+        v = -1
+    if not 0 <= v < pk.SEQ_MOD:
+        raise argparse.ArgumentTypeError(f"expected a sequence number in [0, 2^32), got "
+                                         f"{text!r}")
+    return v
+
+
 def _positive(text: str) -> float:
     v = _nonneg(text)
     if v == 0:
@@ -355,6 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--force", action="store_true", help="replace --out")
     m.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     m.add_argument("--cpu", type=int, help="pin the stand-in to this CPU")
+    m.add_argument("--seq0", type=_seq, default=0,
+                   help="sequence number of the first sample (the u32 counter wraps)")
     m.set_defaults(func=_cmd_sim)
     t = sub.add_parser("stats", help="timing and fault counters of a session log")
     t.add_argument("session")

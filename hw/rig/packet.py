@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
@@ -94,6 +95,81 @@ class Reject(IntEnum):
     KIND = 4
     NONFINITE = 5  # NaN or inf in a float field
     RANGE = 6  # a field beyond the MAX_* bounds
+
+
+# --- sequence numbers ------------------------------------------------------------------
+#
+# seq is a u32 that wraps after 2^32 samples (99 days at 500 Hz), and the rig model
+# may start a run at any value: order is decided by serial-number arithmetic
+# (RFC 1982, SERIAL_BITS = 32), never by comparing the integers.
+
+SEQ_MOD = 1 << 32
+_SEQ_HALF = 1 << 31
+#: How far behind the newest seq a skipped one is remembered, so that its late
+#: arrival counts as a reorder rather than a loss (samples, 2 s at 500 Hz).
+SEQ_MEMORY = 1000
+
+
+def seq_add(seq: int, n: int) -> int:
+    """``seq + n`` on the 32-bit sequence circle."""
+    return (seq + n) % SEQ_MOD
+
+
+def seq_diff(a: int, b: int) -> int:
+    """How far ``a`` lies ahead of ``b`` (negative: behind), in [-2^31, 2^31).
+
+    RFC 1982 leaves a distance of exactly 2^31 undefined; it counts as behind
+    here (such a datagram is stale, never acted on).
+    """
+    d = (a - b) % SEQ_MOD
+    return d - SEQ_MOD if d >= _SEQ_HALF else d
+
+
+class SeqTracker:
+    """Order of one run's measurement datagrams: gaps, stale ones and reorders.
+
+    :meth:`observe` takes each arriving seq and returns the number of seqs
+    skipped just before it (0: in order) when it is the newest so far, or
+    :data:`STALE` / :data:`REORDERED` when it is not (older than, or equal to,
+    the newest: to be dropped; REORDERED when it was one of the skipped ones,
+    within :data:`SEQ_MEMORY`). :meth:`reset` starts a new run.
+    """
+
+    STALE = -1
+    REORDERED = -2
+
+    def __init__(self) -> None:
+        self.newest: int | None = None
+        self._missing: set[int] = set()
+        self._order: deque[int] = deque()  # the skipped seqs, oldest first
+
+    def reset(self) -> None:
+        self.newest = None
+        self._missing.clear()
+        self._order.clear()
+
+    def observe(self, seq: int) -> int:
+        if self.newest is None:
+            self.newest = seq
+            return 0
+        ahead = seq_diff(seq, self.newest)
+        if ahead <= 0:
+            if seq in self._missing:
+                self._missing.discard(seq)
+                return self.REORDERED
+            return self.STALE
+        gap = ahead - 1
+        if 0 < gap < SEQ_MEMORY:
+            skipped = [seq_add(self.newest, i) for i in range(1, ahead)]
+            self._missing.update(skipped)
+            self._order.extend(skipped)
+        # forget the skipped ones far behind (a few per gap, never a sweep in the loop):
+        # after a wrap their seqs come round again as new samples
+        order = self._order
+        while order and seq_diff(seq, order[0]) > SEQ_MEMORY:
+            self._missing.discard(order.popleft())
+        self.newest = seq
+        return gap
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@
 For each measurement datagram the loop checks it (:mod:`hw.rig.packet`;
 bad ones are counted by cause and dropped, never acted on), tracks the
 sequence numbers (gaps and reorders are counted; a packet older than the
-newest one seen is stale and dropped), clips the references to the rig's
+newest one seen is stale and dropped; order by serial-number arithmetic, so
+across the u32 wrap too: :class:`hw.rig.packet.SeqTracker`), clips the references to the rig's
 envelope, runs the estimator (optional) and the chain of controllers, clips
 the voltages to [v_min, v_max] and answers. A controller that raises,
 returns None or a non-finite value hands over to the next one of the chain
@@ -315,8 +316,7 @@ class Server:
         vmin, vmax = cfg.v_min, cfg.v_max
         safe = np.asarray(cfg.safe, dtype=float)
         wd_ns = int(cfg.watchdog_s * 1e9)
-        newest = -1
-        missing: set[int] = set()
+        seqs = pk.SeqTracker()
         last_rx = 0
         first_rx = 0
         silent = False
@@ -341,7 +341,8 @@ class Server:
                     silent = True
                     st.link_lost += 1
                     print(f"heli-rig: no measurement for {cfg.watchdog_s * 1e3:.0f} ms "
-                          f"(link lost after seq {newest})", file=sys.stderr, flush=True)
+                          f"(link lost after seq {seqs.newest})", file=sys.stderr,
+                          flush=True)
                 self._check_budget(now, first_rx, last_rx)
                 continue
             except InterruptedError:
@@ -357,31 +358,24 @@ class Server:
                 continue
             seq = int(dec[pk.D_SEQ])
             flags = int(dec[pk.D_FLAGS])
-            gap = 0
             if flags & pk.Flag.RESET and silent:
                 # a new run of the rig model: it restarts its sequence after a silence
                 st.restarts += 1
-                newest = -1
-                missing.clear()
-            if newest >= 0 and seq <= newest:
+                seqs.reset()
+            gap = seqs.observe(seq)  # serial-number order: correct across the wrap
+            if gap < 0:
                 st.stale += 1
-                if seq in missing:
-                    missing.discard(seq)
-                    st.recovered += 1
+                st.recovered += gap == pk.SeqTracker.REORDERED
                 continue
-            if newest >= 0 and seq > newest + 1:
-                gap = seq - newest - 1
+            if gap:
                 st.gaps += 1
                 st.missing += gap
-                if gap < 1000:
-                    missing.update(range(newest + 1, seq))
             restarted = bool(flags & pk.Flag.RESET or silent)
             if restarted:
                 # a new run, or samples resuming after a link loss: the rig has held its
                 # safe voltages meanwhile, so integrators and plans start afresh
                 self._reset_all()
             silent = False
-            newest = seq
             self._addr = addr
             self._last_seq = seq
             if not first_rx:

@@ -112,6 +112,8 @@ class RigConfig:
     encoder angles (rad) and filtered rates (rad/s) sent. imu: also send the
     simulated IMU (:class:`hw.imu.Imu`). safe: [Vf, Vb] held on watchdog (V).
     e0: initial encoder elevation (default: hover, true elevation 0).
+    seq0: sequence number of the first sample (a rig model may start anywhere;
+    the counter wraps after 2^32 samples).
     """
 
     host: str = "127.0.0.1"
@@ -129,8 +131,11 @@ class RigConfig:
     realtime: bool = False
     cpu: int | None = None
     spin_s: float = 0.0003
+    seq0: int = 0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.seq0 < pk.SEQ_MOD:
+            raise ConfigError(f"seq0 must be in [0, 2^32), got {self.seq0}")
         if not self.duration_s > 0:
             raise ConfigError(f"duration must be > 0 s, got {self.duration_s}")
         if self.noise_angle < 0 or self.noise_rate < 0:
@@ -229,7 +234,7 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
         st.scheduler = net.try_realtime()
     pending: list[tuple[int, int, bytes]] = []  # (due ns, order, datagram)
     held: bytes | None = None
-    held_seq = -1
+    held_k = -1  # tick of the held datagram
     u = safe.copy()
     last_answer_tick = -1
     missed_prev = False
@@ -270,12 +275,13 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
             flags |= pk.Flag.MISSED
         if wd_active:
             flags |= pk.Flag.WATCHDOG
-        data = pk.pack_measurement(k, flags, k * PLANT_DT, y, y_imu, refs[k])
+        seq = pk.seq_add(cfg.seq0, k)
+        data = pk.pack_measurement(seq, flags, k * PLANT_DT, y, y_imu, refs[k])
         draw = link_rng.random()
         if draw < imp.loss:
-            st.dropped.append(k)
+            st.dropped.append(seq)
         elif draw < imp.loss + imp.reorder and held is None:
-            held, held_seq = data, k
+            held, held_k = data, k
         else:
             delay = imp.latency_s + (link_rng.random() * imp.jitter_s if imp.jitter_s else 0.0)
             due = send_ns + int(delay * 1e9)
@@ -284,11 +290,11 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
                 order += 1
             else:
                 _send(sock, data, dest, st)
-            if held is not None and held_seq < k:
+            if held is not None and held_k < k:
                 # the held datagram goes out just after its successor: a reorder
                 heapq.heappush(pending, (due + REORDER_GAP_NS, order, held))
                 order += 1
-                st.reordered.append(held_seq)
+                st.reordered.append(pk.seq_add(cfg.seq0, held_k))
                 held = None
         # the answer is judged against its own send time: when the stand-in itself
         # fell behind (preempted), that is its fault, counted in ticks_late
@@ -298,8 +304,8 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
             now = time.perf_counter_ns()
             while pending and pending[0][0] <= now:
                 _send(sock, heapq.heappop(pending)[2], dest, st)
-            got, stop = _drain(sock, k, send_rt, st, stop, link_rng, imp.answer_loss, got,
-                               rtt)
+            got, stop = _drain(sock, k, seq, send_rt, st, stop, link_rng, imp.answer_loss,
+                               got, rtt)
             if got is not None or now >= deadline:
                 break
             wake = deadline if not pending else min(deadline, pending[0][0])
@@ -344,8 +350,9 @@ def _send(sock: socket.socket, data: bytes, dest, st: RigStats) -> None:
         pass  # nobody listens (ICMP refused): the watchdog handles the silence
 
 
-def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt):
-    """Read every answer waiting; returns (the answer for tick k or None, stop seen)."""
+def _drain(sock, k, seq_k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt):
+    """Read every answer waiting; returns (the answer for tick k, seq ``seq_k``, or None,
+    stop seen)."""
     while True:
         try:
             data, _addr, k_ns = net.recv_stamped(sock, 256)
@@ -364,7 +371,11 @@ def _drain(sock, k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt
         if answer_loss and link_rng.random() < answer_loss:
             st.answers_dropped.append(seq)
             continue
-        if seq != k:
+        ahead = pk.seq_diff(seq, seq_k)  # serial-number order: across the wrap too
+        if ahead > 0:
+            st.bad_answers += 1  # an answer to a seq not sent yet: never applied
+            continue
+        if ahead < 0:
             # the answer to an earlier tick: it came after that tick's period
             st.late += 1
             if len(st.late_seqs) < 1000:

@@ -105,3 +105,50 @@ def test_matlab_functions_pack_the_same_bytes():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "heli_packet_selftest: ok" in proc.stdout
+
+
+# --- sequence numbers across the u32 wrap ---------------------------------------------
+
+TOP = pk.SEQ_MOD - 5  # five samples before the counter wraps
+
+
+def test_serial_number_distance_across_the_wrap():
+    assert pk.seq_add(TOP, 4) == pk.SEQ_MOD - 1 and pk.seq_add(TOP, 5) == 0
+    assert pk.seq_add(TOP, 7) == 2
+    assert pk.seq_diff(2, TOP) == 7 and pk.seq_diff(TOP, 2) == -7
+    assert pk.seq_diff(0, pk.SEQ_MOD - 1) == 1
+    assert pk.seq_diff(5, 5) == 0
+    # the far side of the circle: up to 2^31 - 1 ahead, exactly 2^31 counts as behind
+    assert pk.seq_diff(pk.seq_add(TOP, 2**31 - 1), TOP) == 2**31 - 1
+    assert pk.seq_diff(pk.seq_add(TOP, 2**31), TOP) == -(2**31)
+
+
+def _tracked(seqs):
+    tr = pk.SeqTracker()
+    return [tr.observe(s) for s in seqs], tr
+
+
+def test_in_order_samples_cross_the_wrap_without_a_gap():
+    seqs = [pk.seq_add(TOP, i) for i in range(12)]  # ..., 2^32 - 1, 0, 1, ...
+    out, tr = _tracked(seqs)
+    assert out == [0] * 12 and tr.newest == 6
+
+
+def test_gaps_reorders_duplicates_and_stale_across_the_wrap():
+    s = [pk.seq_add(TOP, i) for i in range(12)]
+    # TOP+3 (2^32 - 2) and TOP+5 (0) lost, then TOP+5 late; TOP+7 (2) twice;
+    # TOP+4 (2^32 - 1) again after the wrap; TOP+9 skipped for good
+    arrive = [s[0], s[1], s[2], s[4], s[6], s[5], s[7], s[7], s[4], s[8], s[10]]
+    out, _ = _tracked(arrive)
+    S, R = pk.SeqTracker.STALE, pk.SeqTracker.REORDERED
+    assert out == [0, 0, 0, 1, 1, R, 0, S, S, 0, 1]
+
+
+def test_a_forward_jump_longer_than_the_memory_is_counted_but_not_remembered():
+    out, tr = _tracked([TOP, pk.seq_add(TOP, pk.SEQ_MEMORY + 1), pk.seq_add(TOP, 1)])
+    assert out == [0, pk.SEQ_MEMORY, pk.SeqTracker.STALE]  # a late one: stale, not reordered
+    # skipped seqs are forgotten once SEQ_MEMORY behind: the next lap's numbers are new
+    out, tr = _tracked([TOP, pk.seq_add(TOP, 2)] + [pk.seq_add(TOP, 3 + i)
+                                                    for i in range(pk.SEQ_MEMORY + 1)])
+    assert out[:2] == [0, 1] and not any(out[2:])
+    assert tr.observe(pk.seq_add(TOP, 1)) == pk.SeqTracker.STALE  # forgotten

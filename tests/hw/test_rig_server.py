@@ -92,20 +92,25 @@ def test_malformed_datagrams_are_counted_dropped_and_never_acted_on(tmp_path):
     assert log.n == 1 and log.meta["link"]["rejected"]["nonfinite"] == 2
 
 
-def test_gaps_reorders_and_duplicates_are_counted():
+@pytest.mark.parametrize("seq0", [0, pk.SEQ_MOD - 5])  # from 0, and across the u32 wrap
+def test_gaps_reorders_and_duplicates_are_counted(seq0, tmp_path):
     stage = Counting()
-    srv, th, cli = _start([server.Stage("c", stage)])
+    srv, th, cli = _start([server.Stage("c", stage)], tmp_path)
     answered = []
-    for seq in (0, 1, 2, 5, 4, 6, 6, 9):  # 3, 4 skipped; 4 late; 6 twice; 7, 8 lost
-        _send(cli, srv, seq)
-        if seq in (0, 1, 2, 5, 6, 9) and seq not in answered:
+    for i in (0, 1, 2, 5, 4, 6, 6, 9):  # 3, 4 skipped; 4 late; 6 twice; 7, 8 lost
+        _send(cli, srv, pk.seq_add(seq0, i), t=i * 0.002)
+        if i in (0, 1, 2, 5, 6, 9) and pk.seq_add(seq0, i) not in answered:
             answered.append(_answer(cli)[0])
     _stop(srv, th)
     st = srv.stats
-    assert answered == [0, 1, 2, 5, 6, 9]
+    want = [pk.seq_add(seq0, i) for i in (0, 1, 2, 5, 6, 9)]
+    assert answered == want
     assert (st.gaps, st.missing, st.stale, st.recovered) == (2, 4, 2, 1)
     assert st.summary()["lost"] == 3  # 3, 7, 8 never came
     assert [round(c[0] / 0.002) for c in stage.calls] == [0, 1, 2, 5, 6, 9]  # stale: not run
+    ses = hlog.load(tmp_path / "s.npz")  # the log keeps the wire's seqs, exact in float64
+    np.testing.assert_array_equal(ses["seq"], want)
+    np.testing.assert_array_equal(ses["gap"], [0, 0, 0, 2, 0, 2])
 
 
 def test_failures_fall_back_down_the_chain_with_counters():

@@ -230,6 +230,39 @@ def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, 
     assert np.max(np.abs(rig["x_e"])) < 0.8  # rad: far from the stops at +-1 rad
 
 
+def test_sequence_numbers_wrap_with_loss_and_reorders_counted_right(tmp_path_factory,
+                                                                    plant_toml):
+    # the rig model starts its run 1000 samples before the u32 counter wraps (2 s)
+    seq0 = pk.SEQ_MOD - 1000
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 4.0,
+                extra=["--seq0", str(seq0), "--loss", "0.05", "--reorder", "0.02"])
+    s, r, ses, rig = f.serve, f.sim, f.session, f.rig
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    print(f"\nwrap at sample 1000: injected {r['n_dropped']} dropped, {r['n_reordered']} "
+          f"reordered; server lost {s['lost']}, stale {s['stale']} (reordered "
+          f"{s['recovered']}), restarts {s['restarts']}; rig applied {r['applied']} of "
+          f"{r['ticks']}, bad answers {r['bad_answers']}")
+    assert s["lost"] == r["n_dropped"] > 0 and s["stale"] == s["recovered"] == r["n_reordered"]
+    assert s["answered"] == r["ticks"] - r["n_dropped"] - r["n_reordered"]
+    # no new run mid-flight (the one link loss is the silence after the stand-in's end)
+    assert s["restarts"] == 0 and s["link_lost"] == 1 and r["bad_answers"] == 0
+    # the session holds every seq the server got in order, in serial order across the wrap
+    sent = {pk.seq_add(seq0, k) for k in range(r["ticks"])}
+    seqs = ses["seq"].astype(np.int64)
+    assert set(seqs.tolist()) == sent - set(r["dropped"]) - set(r["reordered"])
+    step = np.diff(seqs) % pk.SEQ_MOD  # each row newer than the one before (RFC 1982)
+    assert ((step >= 1) & (step < 2**31)).all()
+    assert (seqs >= seq0).sum() > 900 and (seqs < 1000).sum() > 900  # both sides of the wrap
+    # the stand-in applies its answers on both sides of the wrap (each sample lost or
+    # reordered on the way is one without an answer; 5 % of the rest allowed late on a
+    # loaded machine)
+    gone = np.zeros(rig.n, bool)
+    gone[[(q - seq0) % pk.SEQ_MOD for q in r["dropped"] + r["reordered"]]] = True
+    for part in (slice(0, 1000), slice(1000, None)):
+        kept = ~gone[part]
+        assert rig["answered"][part][kept].mean() > 0.95, part
+
+
 def test_killed_server_makes_the_rig_hold_safe_voltages(tmp_path_factory, plant_toml):
     watchdog = 0.05
     f = _flight(tmp_path_factory, plant_toml, "lqri", 6.0,
