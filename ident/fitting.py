@@ -18,6 +18,7 @@ from hw import params as hwp
 from hw.errors import ConfigError
 from hw.log import Log
 from hw.params import RigParams
+from hw.rig import session as rig_session
 from ident import experiment as xp
 from ident import metrics, problem, stats
 
@@ -109,9 +110,24 @@ class FitResult:
 
 def experiments(logs: list[Log | xp.Experiment],
                 travel_rate_max: float | None = None) -> list[xp.Experiment]:
-    """Experiments from Logs (Experiments pass through); see :func:`ident.experiment.from_log`."""
-    return [lg if isinstance(lg, xp.Experiment)
-            else xp.from_log(lg, travel_rate_max=travel_rate_max) for lg in logs]
+    """Experiments from Logs (Experiments pass through); see :func:`ident.experiment.from_log`.
+
+    A rig session with lost samples gives one Experiment per gap-free stretch
+    longer than the warm-up (:func:`hw.rig.session.stretches`).
+    """
+    out = []
+    for lg in logs:
+        if isinstance(lg, xp.Experiment):
+            out.append(lg)
+            continue
+        parts = rig_session.stretches(lg, xp.WARMUP_S)
+        for part in parts:
+            name = None
+            if len(parts) > 1:
+                a, b = part.meta["stretch"]
+                name = f"{part.meta.get('source', '<log>')} [{a:.3f}-{b:.3f} s]"
+            out.append(xp.from_log(part, name=name, travel_rate_max=travel_rate_max))
+    return out
 
 
 def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,

@@ -240,6 +240,50 @@ def read(path: str | os.PathLike) -> Log:
     meta = dict(header.get("meta", {}))
     if final is not None:
         meta.update(final)
-    meta.update({"source": str(path), "complete": final is not None, "blocks": len(blocks)})
+    meta.update({"source": str(path), "complete": final is not None, "blocks": len(blocks),
+                 "format": FORMAT})
     sig = {c: mat[:, i] for i, c in enumerate(cols) if c != "t"}
     return Log(mat[:, cols.index("t")], sig, dict(header.get("units", {})), meta)
+
+
+def stretches(log: Log, min_s: float = 0.0) -> list[Log]:
+    """The gap-free stretches of a session log longer than ``min_s`` seconds, in order.
+
+    A lost or stale measurement leaves no row (the server never answered it,
+    so the rig held its last voltages over that tick): a row whose ``gap`` is
+    not 0 starts a new stretch, and so does one the controllers restarted at
+    (``status`` RESTARTED: a new run of the rig model, or the link back after
+    a loss). Within a stretch the rows are consecutive 2 ms samples, so each
+    is a log of uniform time that :mod:`ident` fits as it fits any log; each
+    keeps the session's metadata plus ``stretch`` = [first, last] t, s.
+    A log that is not a session, or a session without a gap, comes back as
+    ``[log]``. Raises LogFormatError naming the file and its longest stretch
+    when no stretch is longer than ``min_s``.
+    """
+    if log.meta.get("format") != FORMAT or log.n == 0:
+        return [log]
+    from hw.rig.packet import Status  # lazy: packet does not need the log modules
+
+    new = log["gap"] != 0
+    new |= (log["status"].astype(np.int64) & Status.RESTARTED) != 0
+    new[0] = False
+    if not new.any():
+        return [log]
+    starts = np.concatenate([[0], np.flatnonzero(new), [log.n]])
+    out, longest = [], (0.0, 0.0)
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
+        t = log.t[a:b]
+        span = float(t[-1] - t[0])
+        longest = max(longest, (span, float(t[0])))
+        if span > min_s:
+            out.append(Log(t.copy(), {k: v[a:b].copy() for k, v in log.signals.items()},
+                           dict(log.units), dict(log.meta) | {"stretch": [float(t[0]),
+                                                                        float(t[-1])]}))
+    if not out:
+        lost = int(np.sum(log["gap"]))
+        raise LogFormatError(
+            f"{log.meta.get('source', '<session>')}: {lost} lost samples split the session "
+            f"into {starts.size - 1} gap-free stretches, none longer than {min_s:g} s (the "
+            f"longest {longest[0]:.3f} s from t {longest[1]:.3f} s); fit a session with "
+            f"fewer losses")
+    return out

@@ -89,3 +89,49 @@ def test_plain_npz_logs_still_load_and_foreign_files_are_named(tmp_path):
     assert hlog.load(plain).n == 3
     with pytest.raises(LogFormatError, match="not a helilab rig session"):
         session.read(plain)
+
+
+def _lossy(path, lost=(), restart=None, n=3000):
+    """A session of ticks 0..n-1 at 2 ms without the rows of ``lost`` (the server's gap
+    column counts them) and with the controllers restarted at tick ``restart``."""
+    from hw.rig.packet import Status
+
+    w = session.SessionWriter(path, ["t", "p", "Vf", "seq", "gap", "status"], block_rows=700)
+    gap = 0
+    for k in range(n):
+        if k in lost:
+            gap += 1
+            continue
+        row = w.row()
+        row[:] = (k * 0.002, np.sin(k / 50), 1.0, k, gap,
+                  Status.RESTARTED if k in (0, restart) else 0)
+        gap = 0
+        if w.commit():
+            w.flush()
+    w.close({})
+    return hlog.load(path)
+
+
+def test_stretches_split_a_session_at_its_lost_samples_and_restarts(tmp_path):
+    log = _lossy(tmp_path / "s.npz", lost={1000, 1001, 2500}, restart=1800)
+    parts = session.stretches(log)
+    # ticks [0, 1000), [1002, 1800), [1800, 2500), [2501, 3000)
+    assert [(p["seq"][0], p["seq"][-1]) for p in parts] == [
+        (0, 999), (1002, 1799), (1800, 2499), (2501, 2999)]
+    for p in parts:
+        np.testing.assert_allclose(np.diff(p.t), 0.002, rtol=0, atol=1e-12)  # uniform
+        assert p.meta["stretch"] == [p.t[0], p.t[-1]] and p.meta["source"] == str(
+            tmp_path / "s.npz")
+    # spans 1.998, 1.594, 1.398 and 0.996 s: longer than 1.45 s are the first two
+    assert [p["seq"][0] for p in session.stretches(log, 1.45)] == [0, 1002]
+    with pytest.raises(LogFormatError, match=r"s\.npz: 3 lost samples split the session "
+                       r"into 4 gap-free stretches, none longer than 3 s \(the longest "
+                       r"1\.998 s from t 0\.000 s\)"):
+        session.stretches(log, 3.0)
+
+
+def test_stretches_of_a_session_without_gaps_or_of_another_log_are_the_log(tmp_path):
+    whole = _lossy(tmp_path / "s.npz")
+    assert session.stretches(whole) == [whole]
+    plain = hlog.Log(np.arange(10) * 0.004, {"p": np.zeros(10)})
+    assert session.stretches(plain, 100.0) == [plain]

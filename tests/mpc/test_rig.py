@@ -167,24 +167,41 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
     _check_late("mpc", f)
 
 
-def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
+def _fit_recovers_the_stand_in(session_path, tmp_path, capsys):
+    """``heli-ident fit`` of a session: the stand-in's parameters inside the 95 % intervals."""
     out = tmp_path / "fit.toml"
-    # the joystick flight sets the head on the stand-in's table twice (about 29.8 s and
-    # 31.8 s): the fit, whose model has no stops, must leave those samples out
-    ses = lqri_flight.session
-    assert np.min(ses["e"]) + PLANT.e_offset < PLANT.e_stop_low
     # a small fit: the three parameters this flight excites best, geometry anchored;
     # the data alone (the prior is for real rigs, whose truth is not known)
-    rc = ident_cli.main(["fit", lqri_flight.session.meta["source"], "--rig", "report_2019",
-                         "--free", "Kf,J_p,J_e", "--prior", "off", "--out", str(out),
-                         "--json"])
+    rc = ident_cli.main(["fit", str(session_path), "--rig", "report_2019", "--free",
+                         "Kf,J_p,J_e", "--prior", "off", "--out", str(out), "--json"])
     assert rc == 0
-    est = json.loads(capsys.readouterr().out)["estimates"]
-    for name, e in est.items():
+    summary = json.loads(capsys.readouterr().out)
+    for name, e in summary["estimates"].items():
         truth = getattr(PLANT, name)
         print(f"  {name}: fit {e['value']:.5g}, 95 % CI [{e['ci95'][0]:.5g}, "
               f"{e['ci95'][1]:.5g}], stand-in {truth:.5g}")
         assert e["ci95"][0] <= truth <= e["ci95"][1], (name, e, truth)
+    return summary
+
+
+def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_path, capsys):
+    # the joystick flight sets the head on the stand-in's table twice (about 29.8 s and
+    # 31.8 s): the fit, whose model has no stops, must leave those samples out
+    ses = lqri_flight.session
+    assert np.min(ses["e"]) + PLANT.e_offset < PLANT.e_stop_low
+    summary = _fit_recovers_the_stand_in(ses.meta["source"], tmp_path, capsys)
+    assert summary["sources"] == [ses.meta["source"]]  # no gap: one log
+
+
+def test_a_session_with_lost_samples_fits_stretch_by_stretch(tmp_path_factory, plant_toml,
+                                                             tmp_path, capsys):
+    # a lab link that loses a datagram now and then (0.05 %: about 8 in 30 s)
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 30.0, extra=["--loss", "0.0005"])
+    assert f.serve_rc == 0 and f.sim["n_dropped"] >= 2
+    summary = _fit_recovers_the_stand_in(f.session.meta["source"], tmp_path, capsys)
+    # each gap-free stretch longer than the 1 s warm-up is a log of its own
+    print(f"  {f.sim['n_dropped']} samples lost: {len(summary['sources'])} stretches fitted")
+    assert 2 <= len(summary["sources"]) <= f.sim["n_dropped"] + 1
 
 
 def test_stats_command_reads_the_session(lqri_flight, capsys):
@@ -195,7 +212,8 @@ def test_stats_command_reads_the_session(lqri_flight, capsys):
     assert s["link"]["late"] == lqri_flight.serve["late"]
 
 
-def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, plant_toml):
+def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, plant_toml,
+                                                              capsys):
     f = _flight(tmp_path_factory, plant_toml, "lqri", 20.0,
                 extra=["--loss", "0.05", "--jitter-ms", "1", "--reorder", "0.01",
                        "--answer-loss", "0.01"])
@@ -228,6 +246,14 @@ def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, 
         # 10 % of the missed samples' effect allowed; a destabilized loop is far beyond
         assert rms[0] < 1.1 * rms[1], (x, rms)
     assert np.max(np.abs(rig["x_e"])) < 0.8  # rad: far from the stops at +-1 rad
+    # 5 % loss leaves no gap-free stretch a fit can use: one line naming the file, exit 2
+    print(capsys.readouterr().out, end="")  # the flight's report above, kept in the output
+    rc = ident_cli.main(["fit", f.session.meta["source"], "--rig", "report_2019", "--free",
+                         "Kf", "--out", str(f.session.meta["source"]) + ".toml"])
+    err = capsys.readouterr().err.strip()
+    print(f"  heli-ident fit: {err}")
+    assert rc == 2 and "\n" not in err and "Traceback" not in err
+    assert f"session.npz: {s['lost'] + s['stale']} lost samples split the session" in err
 
 
 def test_sequence_numbers_wrap_with_loss_and_reorders_counted_right(tmp_path_factory,
