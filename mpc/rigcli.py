@@ -33,7 +33,7 @@ from hw import log as hlog
 from hw import params as hparams
 from hw import references as R
 from hw.errors import ConfigError, LogFormatError
-from hw.rig import net, server, standin
+from hw.rig import net, server, session, standin
 from hw.rig import packet as pk
 from mpc import baseline
 from mpc.controller import MpcController, Source
@@ -226,6 +226,9 @@ def session_stats(log: hlog.Log) -> dict:
         out["late_rows"] = int(np.sum(lat > server.LATE_NS / 1e3))
         out["levels"] = {int(k): int(np.sum(log["level"] == k))
                          for k in np.unique(log["level"])}
+        # what heli-ident fits: the stretches between lost samples and restarts
+        spans = [p.duration for p in session.stretches(log)]
+        out["stretches"] = {"count": len(spans), "longest_s": max(spans)}
     out["link"] = log.meta.get("link")
     out["chain"] = log.meta.get("chain")
     return out
@@ -260,6 +263,9 @@ def _print_stats(path: str, s: dict) -> None:
         lv = ", ".join(f"{chain[k] if k < len(chain) else 'safe'} {n}"
                        for k, n in s["levels"].items())
         print(f"  answers by stage: {lv}")
+        sp = s["stretches"]
+        print(f"  gap-free stretches: {sp['count']}, the longest {sp['longest_s']:.3f} s "
+              f"(heli-ident fit fits those longer than 1 s)")
     st = s.get("link")
     if st:
         late = st["late"]

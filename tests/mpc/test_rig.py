@@ -202,6 +202,13 @@ def test_a_session_with_lost_samples_fits_stretch_by_stretch(tmp_path_factory, p
     # each gap-free stretch longer than the 1 s warm-up is a log of its own
     print(f"  {f.sim['n_dropped']} samples lost: {len(summary['sources'])} stretches fitted")
     assert 2 <= len(summary["sources"]) <= f.sim["n_dropped"] + 1
+    # heli-rig stats shows the same split: one stretch more than the rows after a gap
+    with capsys.disabled():  # the lines above, kept in the output
+        print(capsys.readouterr().out, end="")
+    assert rigcli.main(["stats", f.session.meta["source"], "--json"]) == 0
+    stretches = json.loads(capsys.readouterr().out)["stretches"]
+    assert stretches["count"] == 1 + np.count_nonzero(f.session["gap"])
+    assert stretches["count"] >= len(summary["sources"])
 
 
 def test_stats_command_reads_the_session(lqri_flight, capsys):
@@ -247,7 +254,8 @@ def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, 
         assert rms[0] < 1.1 * rms[1], (x, rms)
     assert np.max(np.abs(rig["x_e"])) < 0.8  # rad: far from the stops at +-1 rad
     # 5 % loss leaves no gap-free stretch a fit can use: one line naming the file, exit 2
-    print(capsys.readouterr().out, end="")  # the flight's report above, kept in the output
+    with capsys.disabled():  # the flight's report above, kept in the output
+        print(capsys.readouterr().out, end="")
     rc = ident_cli.main(["fit", f.session.meta["source"], "--rig", "report_2019", "--free",
                          "Kf", "--out", str(f.session.meta["source"]) + ".toml"])
     err = capsys.readouterr().err.strip()
