@@ -3,12 +3,12 @@
 For each measurement datagram the loop checks it (:mod:`hw.rig.packet`;
 bad ones are counted by cause and dropped, never acted on), tracks the
 sequence numbers (gaps and reorders are counted; a packet older than the
-newest one seen is stale and dropped; order by serial-number arithmetic, so
-across the u32 wrap too: :class:`hw.rig.packet.SeqTracker`), clips the references to the rig's
-envelope, runs the estimator (optional) and the chain of controllers, clips
-the voltages to [v_min, v_max] and answers. A controller that raises,
-returns None or a non-finite value hands over to the next one of the chain
-(MPC -> LQR -> hover -> zero), counted per level. Every answered sample is
+newest one seen is stale and dropped; the order is serial-number arithmetic,
+right across the u32 wrap: :class:`hw.rig.packet.SeqTracker`), clips the
+references to the rig's envelope, runs the estimator (optional) and the
+chain of controllers, clips the voltages to [v_min, v_max] and answers. A
+controller that raises, returns None or a non-finite value hands over to the
+next one of the chain (MPC -> LQR -> hover -> zero), counted per level. Every answered sample is
 one row of the session log (:mod:`hw.rig.session`), with its timing.
 
 Real-time code never raises: the loop catches everything a controller does,
