@@ -29,8 +29,10 @@ WARMUP_S = 1.0
 #: Samples cut either side of a voltage glitch, s.
 GLITCH_GUARD = 0.1
 #: Samples cut either side of one at a mechanical stop, s: a segment then starts
-#: clear of the contact's bounce (its start rates come from +-30 ms of samples,
-#: :func:`rate_guess`) and holds no sample between two compared ones at the stop.
+#: clear of the contact (its start rates come from +-30 ms of samples,
+#: :func:`rate_guess`), and the samples in contact that the encoder noise shows
+#: just off the stop go too (measured on a 60 s bridge session: 0, 0.05, 0.1
+#: and 0.2 s all remove the Kf bias; 0.1 s as the glitch guard).
 STOP_GUARD = 0.1
 
 
