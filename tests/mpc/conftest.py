@@ -13,15 +13,17 @@ from tests.conftest import real_data_root
 #: fitted plant from Table 1, small enough for CI (the README's structure).
 PART1_LOGS = 8
 PART1_SECONDS = 12.0
-PART1_STRUCTURE = "lag+pendulum+spring+quad"
+PART1_STRUCTURE = "envelope"
 
 
 def fit_part1(root, n_logs: int = PART1_LOGS, seconds: float = PART1_SECONDS):
-    """The README's fit on the first ``n_logs`` part-1 logs cut to ``seconds``, with the
-    group's IMU logs pinning the elevation offset. Returns the FitResult."""
+    """The README's fit (the MAP fit of the envelope structure) on the first ``n_logs``
+    part-1 logs cut to ``seconds``, with the group's IMU logs pinning the elevation offset.
+    Returns the FitResult."""
     from hw import logio
     from ident import experiment as xp
-    from ident import fitting, problem
+    from hw import params
+    from ident import fitting, prior, problem
 
     manifest = json.loads((root / "manifest.json").read_text())
     files = sorted(m["file"] for m in manifest if "1_monovariable" in m["file"])[:n_logs]
@@ -33,6 +35,7 @@ def fit_part1(root, n_logs: int = PART1_LOGS, seconds: float = PART1_SECONDS):
            for m in manifest if "kalman_filter/task_3" in m["file"]]
     offs = [xp.imu_offset(lg) for lg in imu]
     cfg = problem.FitConfig(offset_ref=(float(np.mean([o[0] for o in offs])), 0.02),
+                            prior=prior.default_prior(params.preset("heli_3_10")),
                             max_iter=30)
     return fitting.fit(logs, "heli_3_10", cfg, structure=PART1_STRUCTURE)
 

@@ -49,9 +49,6 @@ def test_designed_gains_reproduce_the_logged_commands(lqr_logs):
         assert rp.command_check(lg, other).rms[1] > 1e3 * chk.rms[1] + 1e-4
 
 
-@pytest.mark.xfail(strict=True, reason="with the rig's upper stop in the model Table 1 no "
-                   "longer climbs away (its elevation replay of 17-Oct-2020-15-26-45 is +1.4 %), "
-                   "and the fitted plant's is -18.5 % there: issue 9")
 def test_fitted_plant_replays_the_closed_loop_better_than_table_1(part1_fit, lqr_logs):
     fitted = part1_fit.params
     rows = []
