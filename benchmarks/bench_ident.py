@@ -7,7 +7,7 @@
    finite-difference Jacobian: the ratio, and the accuracy of both against
    the synthetic truth.
 2. Sixteen 30 s logs (the size of the KSteinsland part-1 set), structure
-   ``lag+pendulum+spring+quad`` (the README's): wall and CPU time of
+   ``envelope`` (the README's): wall and CPU time of
    ``ident.fit`` (best of REPEATS), against the 60 s target, and beside it the
    cost of one Gauss-Newton evaluation (residuals, Jacobian, normal
    equations) in the dense form of the previous implementation and in the
@@ -59,7 +59,7 @@ TARGET_HOUR_S = 300.0
 TARGET_HOUR_GB = 2.0
 REPEATS = 2
 JOIN_S = 1.0  # s flagged after each join of the 1-hour log (6 motor-lag time constants)
-STRUCTURE_16 = "lag+pendulum+spring+quad"
+STRUCTURE_16 = "envelope"
 STRUCTURE_HOUR = "lag+pendulum"
 
 

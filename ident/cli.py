@@ -4,7 +4,7 @@ Examples::
 
     heli-ident fit run1.mat run2.mat --layout ksteinsland_part1 --rig heli_3_10 \\
         --out fit.toml --report fit_report
-    heli-ident fit --dataset ksteinsland.toml --structure lag+pendulum+spring+quad \
+    heli-ident fit --dataset ksteinsland.toml --structure envelope \
         --out fit.toml --report fit_report     # several sessions, one layout per group
     heli-ident validate --params fit.toml run3.mat --layout ksteinsland_part1
     heli-ident validate --params fit.toml --group part1=ksteinsland_part1 p1/*.mat \\
