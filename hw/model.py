@@ -78,7 +78,7 @@ THETA_FIELDS: tuple[str, ...] = (
     "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
     "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
-    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt", "k_rev",
 )
 THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
 N_THETA = len(THETA_FIELDS)
@@ -130,9 +130,10 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
         vf, vb = x[6], x[7]
     else:
         vf, vb = u_sat[0], u_sat[1]
-    # thrust per motor Kf v + Kf2 v|v| (Kf2 = 0: the report's linear eq. 1)
-    f_f = t["Kf"] * vf + t["Kf2"] * vf * ca.fabs(vf)
-    f_b = t["Kf"] * vb + t["Kf2"] * vb * ca.fabs(vb)
+    # thrust per motor Kf v + Kf2 v|v| (Kf2 = 0: the report's linear eq. 1), k_rev times
+    # that for a propeller driven backwards (v < 0; k_rev = 1: the report's symmetric curve)
+    f_f = thrust(vf, t["Kf"], t["Kf2"], t["k_rev"])
+    f_b = thrust(vb, t["Kf"], t["Kf2"], t["k_rev"])
     thrust_sum = f_f + f_b
 
     def coulomb(c, w):
@@ -173,6 +174,20 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
     if motor_lag:
         out += [(u_sat[0] - vf) / t["tau_m"], (u_sat[1] - vb) / t["tau_m"]]
     return ca.vertcat(*out)
+
+
+def thrust(v, Kf, Kf2, k_rev):
+    """Thrust of one motor at effective voltage v, N (CasADi).
+
+    ``Kf v + Kf2 v|v|`` for v >= 0 (eq. 1 with the rotor's quadratic term) and
+    ``k_rev`` times it for v < 0: a fixed-pitch propeller spun backwards
+    meets the air with the trailing edge of its blades and pushes a fraction
+    of its forward thrust. Continuous at v = 0 (its slope changes from
+    k_rev Kf to Kf there).
+    """
+    vp = ca.fmax(v, 0.0)
+    vn = ca.fmin(v, 0.0)
+    return Kf * vp + Kf2 * vp * vp + k_rev * (Kf * vn - Kf2 * vn * vn)
 
 
 #: Contact damping time of the stops, s: the damping acceleration is

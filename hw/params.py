@@ -59,6 +59,9 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
              "0 = none", "any"),
     "p_tilt": ("rad", "tilt of the rotors' thrust axis at a zero pitch reading: the thrust "
                "acts at pitch p + p_tilt on the elevation and travel; 0 = none", "angle"),
+    "k_rev": ("1", "thrust of a propeller driven backwards (negative voltage) as a fraction "
+              "of the forward thrust at the same |V|; 1 = symmetric (the report's eq. 1)",
+              "nonneg"),
 }
 
 #: The rig's elevation stops, rad: the true elevation stays within +-E_STOP.
@@ -70,7 +73,7 @@ TOML_KEYS: tuple[str, ...] = (
     "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
     "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
-    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt", "k_rev",
 )
 
 
@@ -122,6 +125,9 @@ class RigParams:
     # the lab report's model.
     J_xz: float = 0.0
     p_tilt: float = 0.0
+    # A fixed-pitch propeller spun backwards pushes far less than forwards (1: the report's
+    # symmetric eq. 1).
+    k_rev: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

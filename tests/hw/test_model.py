@@ -182,3 +182,14 @@ def test_hover_voltage_holds_the_arm_with_every_term(report, e_true, p_enc, rate
     x = np.array([p_enc, 0.0, e_true, 0.0, 0.0, rate])
     xdot = np.array(f(x, [vs / 2, vs / 2], model.theta_of(p), np.zeros(3))).ravel()
     assert abs(xdot[3]) < 1e-12  # no elevation acceleration
+
+
+def test_reverse_thrust_ratio(report):
+    # k_rev scales the thrust of a motor driven below 0 V only (1: the report's eq. 1)
+    f = model.dynamics(False)
+    x = np.zeros(6)
+    p = report.with_(Kf2=0.02, k_rev=0.2)
+    for v, k in ((-3.0, 0.2), (-0.5, 0.2), (1.0, 1.0), (4.0, 1.0)):
+        xa = np.array(f(x, [0.0, v], model.theta_of(p), np.zeros(3))).ravel()
+        force = k * (p.Kf * v + p.Kf2 * v * abs(v))
+        assert xa[1] == pytest.approx(p.l_p * force / p.J_p, rel=1e-12)
