@@ -7,20 +7,26 @@ The tree (``--out DIR`` of ``heli-ctrl export``)::
     heli_kalman.c/.h   the Kalman filter and the IMU conversion
     heli_ctrl_dims.h   sizes of this design (generated)
     heli_ctrl_data.c   the design's numbers (generated, data.py)
+    heli_kkt.c/.h      dense KKT solve and products of the condensed QP (MPC only)
     osqp/              OSQP's own generated solver for the condensed QP (MPC only:
-                       ``OSQP.codegen``, embedded mode 1, vector parameters)
+                       ``OSQP.codegen``, embedded mode 1, vector parameters; its
+                       matrix.c routes the products with P and A to heli_kkt)
     Makefile           plain gcc build: libheli_ctrl.a, libheli_ctrl.so
     export.json        what was exported, from which parameters
 
 The MPC's QP is generated from the very OSQP workspace the Python
 controller set up (:class:`mpc.qp.CondensedQp`), before any solve, so the
-generated solver starts where the Python one starts.
+generated solver starts where the Python one starts. Its ADMM runs as
+generated; the linear algebra of each iteration is heli_kkt's (the reduced
+KKT system with its inverse formed once, dense products over each row's
+nonzero range), which gives the sparse code's iterates up to rounding.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 import subprocess
 import tempfile
@@ -37,13 +43,19 @@ CONTROLLERS = ("mpc", "lqri", "lqr")
 ESTIMATORS = ("none", "kalman")
 KALMAN_GAINS = ("gap", "periodic", "time-varying")
 RUNTIME = ("heli_ctrl.h", "heli_ctrl.c", "heli_kalman.h", "heli_kalman.c")
+#: Runtime of MPC trees only: the dense linear algebra inside OSQP's solver.
+MPC_RUNTIME = ("heli_kkt.h", "heli_kkt.c")
 #: Programs of the tree: the C-side timing replay and the fuzz driver.
 TOOLS = ("heli_ctrl_replay.c", "heli_ctrl_fuzz.c")
 LIB = "libheli_ctrl.so"
 #: Compiler flags of every build: C99, warnings, no contraction of a*b+c into
 #: fused multiply-adds (targets with FMA would otherwise round differently from
-#: the design's reference arithmetic).
-CFLAGS = "-O2 -std=c99 -Wall -Wextra -ffp-contract=off -fPIC"
+#: the design's reference arithmetic); -O3 for the vectorized loops of heli_kkt.c
+#: (no -ffast-math: every sum keeps its IEEE order). No -march: the build runs on
+#: any CPU of the architecture (heli_kkt.c picks AVX2 at load time where it can).
+CFLAGS = "-O3 -std=c99 -Wall -Wextra -ffp-contract=off -fPIC"
+#: OSQP's csc_* products that osqp/src/matrix.c of an MPC tree calls through heli_kkt.
+KERNELS = ("csc_Axpy_sym_triu", "csc_Axpy", "csc_Atxpy")
 
 
 @dataclass(frozen=True)
@@ -102,12 +114,17 @@ def kalman_estimator(design: RigParams, gain: str, seed: int):
 
 
 def makefile(has_mpc: bool) -> str:
-    osqp = ("OSQP_SRC = $(wildcard osqp/src/*.c) osqp/heli_qp_workspace.c\n"
+    osqp = ("OSQP_SRC = heli_kkt.c $(wildcard osqp/src/*.c) osqp/heli_qp_workspace.c\n"
             "INCLUDES = -I. -Iosqp -Iosqp/inc/public -Iosqp/inc/private\n") if has_mpc else (
             "OSQP_SRC =\nINCLUDES = -I.\n")
     return f"""# Plain build of the exported controller (gcc, any C99 compiler).
 #   make            libheli_ctrl.a (link into the real-time model) and libheli_ctrl.so
-#   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O2 -std=c99 -ffp-contract=off"  cross build
+#   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O3 -std=c99 -ffp-contract=off"  cross build
+# Keep -ffp-contract=off in any CFLAGS (fused multiply-adds round differently from
+# the design). -march=<the target's CPU> may be added for a target known in advance
+# (the commands do not change with it); the default build runs on any CPU of its
+# architecture. -DHELI_KKT_NO_CLONES: one generic version of heli_kkt.c's loops
+# (else GCC on x86-64 glibc also builds an AVX2 one, chosen at load time).
 CC ?= gcc
 CFLAGS ?= {CFLAGS}
 {osqp}SRC = heli_ctrl.c heli_kalman.c heli_ctrl_data.c $(OSQP_SRC)
@@ -135,6 +152,23 @@ clean:
 """
 
 
+def route_kernels(qdir: Path) -> None:
+    """Make OSQP's generated matrix.c call heli_kkt's products (heli_kkt.h) in place
+    of its csc_* ones: the same arguments, dense loops for the QP's own P and A."""
+    path = qdir / "src" / "matrix.c"
+    text = path.read_text()
+    pattern = r"\b(" + "|".join(KERNELS) + r")\("
+    calls = re.findall(pattern, text)
+    include = '#include "csc_math.h"\n'
+    # OSQP 1.x's matrix.c calls each product once or twice (Axpy, Atxpy): anything
+    # else is another OSQP whose products this routing was not written for
+    if sorted(set(calls)) != sorted(KERNELS) or len(calls) != 4 or include not in text:
+        raise SolverError(f"OSQP's generated {path.name} is not the one heli_kkt routes "
+                          f"(calls found: {calls}); export with the pinned osqp")
+    text = re.sub(pattern, lambda mt: "heli_kkt_" + mt.group(1)[4:] + "(", text)
+    path.write_text(text.replace(include, include + '#include "heli_kkt.h"\n', 1))
+
+
 def _runtime_text(name: str) -> str:
     return resources.files("mpc.cexport").joinpath(name).read_text()
 
@@ -149,28 +183,32 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
     if stale and not (out / "export.json").exists():
         raise ConfigError(f"--out {out} holds files helilab did not write ({stale[0]} ...); "
                           "give an empty or new folder")
-    for name in RUNTIME + TOOLS:
+    for name in RUNTIME + TOOLS + (MPC_RUNTIME if has_mpc else ()):
         (out / name).write_text(_runtime_text(name))
     text = json.dumps(provenance, sort_keys=True)
     (out / "heli_ctrl_dims.h").write_text(data.dims_header(tables))
     (out / "heli_ctrl_data.c").write_text(data.data_source(tables, text))
+    qdir = out / "osqp"
+    if qdir.exists():  # a previous export's solver (of another design, or an MPC one)
+        shutil.rmtree(qdir)
+    if not has_mpc:
+        for name in MPC_RUNTIME:
+            (out / name).unlink(missing_ok=True)
     if has_mpc:
-        qdir = out / "osqp"
-        if qdir.exists():
-            shutil.rmtree(qdir)
         ctrl.qp.solver.codegen(str(qdir), parameters="vectors", extension_name=None,
                                prefix="heli_qp_", force_rewrite=True)
         for extra in ("emosqp.c", "Makefile"):  # OSQP's demo program: not part of the build
             (qdir / extra).unlink(missing_ok=True)
+        route_kernels(qdir)
     (out / "Makefile").write_text(makefile(has_mpc))
     info = {**provenance, "dims": {k: int(tables.dims.get(k, 0)) for k in data.DIM_NAMES}}
     (out / "export.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
     return info
 
 
-_OURS = {*RUNTIME, *TOOLS, "heli_ctrl_replay", "heli_ctrl_fuzz", "heli_ctrl_dims.h",
-         "heli_ctrl_data.c", "osqp", "Makefile", "export.json", LIB, "libheli_ctrl.a",
-         "heli_ctrl.o", "heli_kalman.o", "heli_ctrl_data.o"}
+_OURS = {*RUNTIME, *TOOLS, *MPC_RUNTIME, "heli_ctrl_replay", "heli_ctrl_fuzz",
+         "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp", "Makefile", "export.json", LIB,
+         "libheli_ctrl.a", "heli_ctrl.o", "heli_kalman.o", "heli_ctrl_data.o", "heli_kkt.o"}
 
 
 def build(out: Path, target: str = LIB) -> Path:
@@ -215,7 +253,8 @@ def cached_build(design: RigParams, ctrl, est, cache: Path | None = None) -> Pat
 
     tables = data.build_tables(design, ctrl, est)
     key_src = data.dims_header(tables) + data.data_source(tables, "")
-    key_src += "".join(_runtime_text(n) for n in RUNTIME + TOOLS) + c_compiler() + CFLAGS
+    key_src += "".join(_runtime_text(n) for n in RUNTIME + TOOLS + MPC_RUNTIME)
+    key_src += c_compiler() + CFLAGS
     if hasattr(ctrl, "qp"):  # the QP's matrices and settings live in OSQP's workspace
         key_src += ctrl.qp.A.tobytes().hex() + ctrl.qp.H.tobytes().hex()
         key_src += json.dumps(ctrl.cfg.osqp, sort_keys=True)

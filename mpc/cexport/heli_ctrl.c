@@ -13,6 +13,7 @@
 #if HELI_MPC_N > 0
 #include "osqp.h"
 #include "heli_qp_workspace.h"
+#include "heli_kkt.h"
 #define SOLVER heli_qp_solver
 #endif
 
@@ -161,6 +162,11 @@ int heli_ctrl_init(heli_ctrl_t *ctx, const heli_ctrl_data_t *data)
 #if HELI_MPC_N > 0
     if (solver_owner != NULL && solver_owner != ctx && solver_owner->magic == HELI_MAGIC)
         return -1;
+    /* the dense KKT solve and products of the condensed QP (heli_kkt.h) */
+    if (heli_kkt_install(&SOLVER) != 0) {
+        ctx->magic = 0;
+        return -1;
+    }
     solver_owner = ctx;
 #endif
     memset(ctx, 0, sizeof(*ctx));
