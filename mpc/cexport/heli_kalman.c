@@ -184,18 +184,13 @@ static void kf_tv_predict(heli_ctrl_t *ctx, const double w[2])
         }
 }
 
-/* estimation.kalman.KalmanFilter.correct on the rows of y that arrived:
- * K^T = S^-1 C P by Cholesky (eq. 36), x += K nu (eq. 31), Joseph form (eq. 33).
+/* estimation.kalman.KalmanFilter.correct on the rows of y that arrived (rows, nr of
+ * them): K^T = S^-1 C P by Cholesky (eq. 36), x += K nu (eq. 31), Joseph form (eq. 33).
  * S not positive definite: no correction (never raises). Returns 1 if corrected. */
-static int kf_tv_correct(heli_ctrl_t *ctx, const double y[5])
+static inline int kf_tv_correct_rows(heli_ctrl_t *ctx, const double y[5], const int *rows,
+                                      const int nr)
 {
     const heli_ctrl_data_t *d = ctx->d;
-    int rows[NY], nr = 0;
-    for (int r = 0; r < NY; r++)
-        if (isfinite(y[r]))
-            rows[nr++] = r;
-    if (nr == 0)
-        return 0;
     double CP[NY * NX], S[NY * NY], L[NY * NY], Kt[NY * NX], nu[NY];
     const double *P = ctx->kP;
     for (int a = 0; a < nr; a++)
@@ -270,22 +265,40 @@ static int kf_tv_correct(heli_ctrl_t *ctx, const double y[5])
                 s += ikc[i * NX + k] * P[k * NX + j];
             T[i * NX + j] = s;
         }
+    double KR[NX * NY]; /* K R, once: K R K^T below is then one product */
+    for (int i = 0; i < NX; i++)
+        for (int a = 0; a < nr; a++) {
+            double ka = 0.0;
+            for (int b = 0; b < nr; b++)
+                ka += Kt[b * NX + i] * d->kf_R[rows[b] * NY + rows[a]];
+            KR[i * NY + a] = ka;
+        }
     for (int i = 0; i < NX; i++)
         for (int j = 0; j < NX; j++) {
             double s = 0.0;
             for (int k = 0; k < NX; k++)
                 s += T[i * NX + k] * ikc[j * NX + k];
             double kr = 0.0;
-            for (int a = 0; a < nr; a++) {
-                double ka = 0.0; /* (K R)_{i a} */
-                for (int b = 0; b < nr; b++)
-                    ka += Kt[b * NX + i] * d->kf_R[rows[b] * NY + rows[a]];
-                kr += ka * Kt[a * NX + j];
-            }
+            for (int a = 0; a < nr; a++)
+                kr += KR[i * NY + a] * Kt[a * NX + j];
             Pn[i * NX + j] = s + kr;
         }
     memcpy(ctx->kP, Pn, sizeof(Pn));
     return 1;
+}
+
+static int kf_tv_correct(heli_ctrl_t *ctx, const double y[5])
+{
+    int rows[NY], nr = 0;
+    for (int r = 0; r < NY; r++)
+        if (isfinite(y[r]))
+            rows[nr++] = r;
+    if (nr == 0)
+        return 0;
+    /* every row present (the usual sample): the same arithmetic with the sizes known
+     * at compile time, which lets the compiler unroll the small products */
+    static const int all[NY] = {0, 1, 2, 3, 4};
+    return nr == NY ? kf_tv_correct_rows(ctx, y, all, NY) : kf_tv_correct_rows(ctx, y, rows, nr);
 }
 #endif
 
@@ -296,10 +309,9 @@ static int kf_tv_correct(heli_ctrl_t *ctx, const double y[5])
 int heli_kalman_step(heli_ctrl_t *ctx, const double u[2], const double *imu, double x[6])
 {
     const heli_ctrl_data_t *d = ctx->d;
-    double w[2], xp[6], kin[3], y[5];
+    double w[2], kin[3], y[5];
     int corrected = 0;
     model_input(ctx, u, w);
-    kf_predict_x(d, ctx->kx, w, xp);
 #if HELI_KF_HAS_TV
     if (d->kf_kind == HELI_KF_TV) {
         double prev3 = ctx->kx[3], prev5 = ctx->kx[5];
@@ -316,6 +328,8 @@ int heli_kalman_step(heli_ctrl_t *ctx, const double u[2], const double *imu, dou
     if (d->kf_kind != HELI_KF_TV) {
         const double *yp = NULL;
         if (imu != NULL) {
+            double xp[6]; /* the angles and rates the IMU sample is read at */
+            kf_predict_x(d, ctx->kx, w, xp);
             kinematic_force(xp, (xp[3] - ctx->kx[3]) / d->dt, (xp[5] - ctx->kx[5]) / d->dt,
                             d->l_h, kin);
             imu_measurement(ctx, imu, xp[0], xp[2], kin, y);
