@@ -2,28 +2,39 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_ctrl.py
+    .venv/bin/python benchmarks/bench_ctrl.py [--repeats 5]
 
 * MPC: the inputs (t, x_hat, r) of the 5000 steps of ``bench_mpc.py``'s
   closed-loop run (10 s, pitch steps of 0.45 rad into the motor clamp,
   elevation-rate steps) are replayed through the C MPC by
   ``heli_ctrl_replay`` (each step timed with clock_gettime, CLOCK_MONOTONIC
   and CLOCK_THREAD_CPUTIME_ID), through the ctypes binding, and through
-  the Python MPC (its own step timing), in this run; the commands of the
-  three are compared.
+  the Python MPC without reference shaping (the law the C implements; its
+  own step timing, and OSQP's own ``solve_time``), in this run; the
+  commands of the three are compared.
 * Kalman filter: the (u, encoders, IMU) of 10 s of heli-compare's Kalman
   scenario, through the C filter (gap gains and time-varying) and the
   Python one.
-
 * The controller FMU: doStep calls per second through fmpy's low-level
-  ``FMU2Slave`` (the LQR+I and the MPC).
+  ``FMU2Slave`` (the LQR+I and the MPC), beside the Python controller's
+  steps per second.
+
+Each measurement is repeated (``--repeats``); every figure is the median of
+the repeats' figures, with their range [min, max] and, where there is one,
+the target and the ratio to the peer of the same repeats (the Python
+implementation of the same controller). The machine may be shared: the
+wall-clock p99 and max include the time other processes held the CPU, the
+thread-CPU figures do not; ``preempted`` counts the steps whose wall time
+exceeds their CPU time by more than 20 us.
 
 Targets of the issue: C MPC step median <= 45 us, p99 <= 120 us, max <=
-500 us on the present QP; C Kalman step <= 2 us; the binding adds <= 10 us.
+500 us on the present QP; C Kalman step <= 2 us; the binding adds <= 10 us;
+the controller FMU >= 50,000 doStep/s.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import os
 import subprocess
@@ -43,8 +54,10 @@ from mpc.cexport.binding import CController
 from mpc.cexport.export import build, cached_build, kalman_estimator
 from mpc.controller import MpcController
 from mpc.design import MpcConfig
+from mpc.envelope import unshaped
 
 HERE = Path(__file__).resolve().parent
+PREEMPTED_US = 20.0  # wall - CPU above this: the OS ran something else inside the step
 
 
 def _bench_mpc():
@@ -81,51 +94,132 @@ def replay_c(folder: Path, mode: str, rows: np.ndarray, width_out: int) -> np.nd
         return np.fromfile(dst).reshape(-1, width_out)
 
 
-def fmt(us: np.ndarray) -> str:
-    return (f"median {np.median(us):7.2f} us  p99 {np.percentile(us, 99):7.2f} us  "
-            f"max {us.max():8.1f} us")
+def step_stats(us: np.ndarray) -> dict[str, float]:
+    """Median, p99 and max of one repeat's step times (us)."""
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
+            "max": float(np.max(us))}
 
 
-def bench_mpc(design) -> dict:
-    cfg = MpcConfig()
-    rows = record_mpc_inputs(design, cfg)
-    n = rows.shape[0]
-    py = MpcController(design, cfg)
-    u_py = np.array([py.step(r[0], r[1:7], r[7:]) for r in rows])
-    t_py = py.stats().solve_s * 1e6
-    folder = cached_build(design, MpcController(design, cfg), None)
-    out = replay_c(folder, "control", rows, 5)
-    c_wall, c_cpu, u_c, it_c = out[:, 0] / 1e3, out[:, 1] / 1e3, out[:, 2:4], out[:, 4]
-    ctrl = CController(folder)
+class Table:
+    """Figures over repeats: each row the median of the repeats [min, max], its
+    target, and how many times its peer's median it is better (peer / figure for
+    times, figure / peer for rates)."""
+
+    def __init__(self, title: str):
+        self.title = title
+        self.rows: list[tuple[str, list[float], str, list[float] | None, str]] = []
+
+    def add(self, name: str, values, target: str = "", peer=None, unit: str = "us"):
+        self.rows.append((name, list(values), target, None if peer is None else list(peer),
+                          unit))
+
+    def print(self) -> None:
+        print(self.title)
+        print(f"  {'figure':34s} {'median of repeats [min, max]':>34s}  {'target':16s}"
+              f" {'peer (median)':>14s}  ratio")
+        for name, vals, target, peer, unit in self.rows:
+            med = float(np.median(vals))
+            cell = f"{_num(med)} {unit} [{_num(min(vals))}, {_num(max(vals))}]"
+            tgt = ""
+            if target:
+                op, lim = target.split()
+                ok = med <= float(lim) if op == "<=" else med >= float(lim)
+                tgt = f"{target} {'met' if ok else 'MISSED'}"
+            peer_s = ratio = ""
+            if peer is not None:
+                pm = float(np.median(peer))
+                peer_s = f"{_num(pm)} {unit}"
+                better = med / pm if unit == "/s" else pm / med
+                ratio = f"{better:.1f}x" if med > 0 and pm > 0 else "-"
+            print(f"  {name:34s} {cell:>34s}  {tgt:16s} {peer_s:>14s}  {ratio}")
+
+
+def _num(v: float) -> str:
+    return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.2f}" if abs(v) < 100 else f"{v:.1f}"
+
+
+def python_mpc_run(design, cfg, rows):
+    """(commands (n, 2), its :class:`mpc.controller.MpcStats`, OSQP solve_time us (n,))
+    of the Python MPC without reference shaping on ``rows``."""
+    py = unshaped(MpcController(design, cfg))
+    solve_us = []
+    orig = py.qp.solve
+
+    def solve(pi):
+        status = orig(pi)
+        solve_us.append(py.qp._info.solve_time * 1e6)
+        return status
+
+    py.qp.solve = solve
+    u = np.array([py.step(r[0], r[1:7], r[7:]) for r in rows])
+    return u, py.stats(), np.array(solve_us)
+
+
+def binding_run(ctrl: CController, rows):
+    """(commands (n, 2), step us (n,)) through the ctypes binding, timed in Python."""
     ctrl.reset()
-    u_b = np.empty((n, 2))
-    t_b = np.empty(n)
+    u = np.empty((rows.shape[0], 2))
+    ts = np.empty(rows.shape[0])
     for k, r in enumerate(rows):
         t0 = time.perf_counter()
-        u_b[k] = ctrl.step(r[0], r[1:7], r[7:])
-        t_b[k] = time.perf_counter() - t0
+        u[k] = ctrl.step(r[0], r[1:7], r[7:])
+        ts[k] = time.perf_counter() - t0
+    return u, ts * 1e6
+
+
+def bench_mpc(design, repeats: int) -> None:
+    cfg = MpcConfig()
+    rows = record_mpc_inputs(design, cfg)
+    folder = cached_build(design, MpcController(design, cfg), None)
+    ctrl = CController(folder)
+    per: dict[str, list[float]] = {}
+    dev, it_c, it_py = 0.0, None, None
+
+    def put(prefix, st):
+        for k, v in st.items():
+            per.setdefault(f"{prefix} {k}", []).append(v)
+
+    for _ in range(repeats):
+        out = replay_c(folder, "control", rows, 5)
+        wall, cpu, u_c, it_c = out[:, 0] / 1e3, out[:, 1] / 1e3, out[:, 2:4], out[:, 4]
+        put("C wall", step_stats(wall))
+        put("C cpu", step_stats(cpu))
+        per.setdefault("preempted", []).append(float(np.sum(wall - cpu > PREEMPTED_US)))
+        u_b, t_b = binding_run(ctrl, rows)
+        put("binding", step_stats(t_b))
+        per.setdefault("binding adds", []).append(float(np.median(t_b) - np.median(wall)))
+        u_py, st_py, t_osqp = python_mpc_run(design, cfg, rows)
+        it_py = st_py.iters
+        put("Python", step_stats(st_py.solve_s * 1e6))
+        put("Python cpu", step_stats(st_py.cpu_s * 1e6))
+        per.setdefault("OSQP solve_time", []).append(float(np.median(t_osqp)))
+        dev = max(dev, np.abs(u_c - u_py).max(), np.abs(u_b - u_py).max())
     ctrl.release()
-    t_b *= 1e6
-    lay = py.qp.layout
-    print(f"MPC: {lay.n} variables, {lay.m} rows; {n} replayed steps of bench_mpc's run; "
-          f"iterations mean {it_c.mean():.2f} (Python {py.stats().iters.mean():.2f})")
-    print(f"  C step, wall (clock_gettime) {fmt(c_wall)}")
-    print(f"  C step, thread CPU           {fmt(c_cpu)}")
-    print(f"  C through the ctypes binding {fmt(t_b)}")
-    print(f"  Python MPC step (same run)   {fmt(t_py)}")
-    print(f"  ratio Python / C (median): {np.median(t_py) / np.median(c_wall):.1f}x; "
-          f"binding adds {np.median(t_b) - np.median(c_wall):.1f} us (median)")
-    dev = max(np.abs(u_c - u_py).max(), np.abs(u_b - u_py).max())
-    print(f"  largest command difference C vs Python on these steps: {dev:.2e} V")
-    med, p99, mx = np.median(c_wall), np.percentile(c_wall, 99), c_wall.max()
-    print(f"  targets: median <= 45 us {'met' if med <= 45 else 'MISSED'}, p99 <= 120 us "
-          f"{'met' if p99 <= 120 else 'MISSED'}, max <= 500 us {'met' if mx <= 500 else 'MISSED'}"
-          f", binding <= +10 us {'met' if np.median(t_b) - med <= 10 else 'MISSED'}"
-          f" (CPU median {np.median(c_cpu):.1f} us, p99 {np.percentile(c_cpu, 99):.1f} us)")
-    return {"median_us": med, "p99_us": p99, "max_us": mx}
+    n = rows.shape[0]
+    lay = MpcController(design, cfg).qp.layout
+    same = "the same" if np.array_equal(it_c, it_py) else "NOT the same"
+    tab = Table(f"MPC: {lay.n} variables, {lay.m} rows; {n} replayed steps of bench_mpc's "
+                f"run, {repeats} repeats; iterations mean {it_c.mean():.2f} max "
+                f"{it_c.max():.0f} (Python {it_py.mean():.2f}, {same} step by step)")
+    for stat, target in (("median", "<= 45"), ("p99", "<= 120"), ("max", "<= 500")):
+        tab.add(f"C step {stat}, wall", per[f"C wall {stat}"], target, per[f"Python {stat}"])
+    for stat, target in (("median", "<= 45"), ("p99", "<= 120"), ("max", "<= 500")):
+        tab.add(f"C step {stat}, thread CPU", per[f"C cpu {stat}"], target,
+                per[f"Python cpu {stat}"])
+    tab.add("C steps preempted (of 5000)", per["preempted"], unit="")
+    tab.add("through the binding, median", per["binding median"], "", per["Python median"])
+    tab.add("binding adds (median - C median)", per["binding adds"], "<= 10")
+    tab.add("Python MPC step median (peer)", per["Python median"])
+    tab.add("Python's OSQP solve_time median", per["OSQP solve_time"], "",
+            per["Python median"])
+    tab.print()
+    print(f"  largest command difference C and binding vs Python: {dev:.2e} V "
+          "(the issue's equality bar: 1e-6 V)")
 
 
-def bench_kalman(design) -> None:
+def kalman_rows():
+    """(rows (n, 11) [u_prev (2), encoders (3), imu (6)], measurements, design, seed) of
+    10 s of heli-compare's Kalman scenario."""
     from tests.cexport.conftest import scenario_setup
 
     sc, plant, design, rc = scenario_setup("kalman", 10.0)
@@ -135,66 +229,96 @@ def bench_kalman(design) -> None:
     prev = np.vstack([hover_input(plant), u[:-1]])
     meas = np.column_stack([log[k] for k in MEAS_NAMES])
     raw = np.column_stack([log[k] for k in IMU_NAMES])
-    rows = np.column_stack([prev, meas[:, [0, 2, 4]], raw])
+    return np.column_stack([prev, meas[:, [0, 2, 4]], raw]), meas, design, sc.seed
+
+
+def bench_kalman(repeats: int) -> None:
+    rows, meas, design, seed = kalman_rows()
     for gain in ("gap", "time-varying"):
-        py, _ = kalman_estimator(design, gain, sc.seed)
-        e2, _ = kalman_estimator(design, gain, sc.seed)
+        e2, _ = kalman_estimator(design, gain, seed)
         folder = cached_build(design, baseline.LQRI(design), e2)
-        out = replay_c(folder, "estimate", rows, 9)
-        py.reset()
-        ts = np.empty(rows.shape[0])
-        xp = np.empty((rows.shape[0], 6))
-        for k, r in enumerate(rows):
-            y = None if np.isnan(r[5]) else r[5:]
-            t0 = time.perf_counter()
-            xp[k] = py.step(0.0, r[:2], meas[k], y)
-            ts[k] = time.perf_counter() - t0
-        c_us = out[:, 0] / 1e3
-        print(f"Kalman filter ({gain}), {rows.shape[0]} steps of the Kalman scenario:")
-        print(f"  C step, wall {fmt(c_us)}   target <= 2 us (median): "
-              f"{'met' if np.median(c_us) <= 2 else 'MISSED'}")
-        ratio = np.median(ts * 1e6) / np.median(c_us)
-        print(f"  Python step  {fmt(ts * 1e6)}   ratio {ratio:.0f}x;"
-              f" largest estimate difference {np.abs(out[:, 2:8] - xp).max():.1e}")
+        c_med, c_p99, py_med, dev = [], [], [], 0.0
+        for _ in range(repeats):
+            out = replay_c(folder, "estimate", rows, 9)
+            c_us = out[:, 0] / 1e3
+            c_med.append(float(np.median(c_us)))
+            c_p99.append(float(np.percentile(c_us, 99)))
+            py, _ = kalman_estimator(design, gain, seed)
+            py.reset()
+            ts = np.empty(rows.shape[0])
+            xp = np.empty((rows.shape[0], 6))
+            for k, r in enumerate(rows):
+                y = None if np.isnan(r[5]) else r[5:]
+                t0 = time.perf_counter()
+                xp[k] = py.step(0.0, r[:2], meas[k], y)
+                ts[k] = time.perf_counter() - t0
+            py_med.append(float(np.median(ts) * 1e6))
+            dev = max(dev, float(np.abs(out[:, 2:8] - xp).max()))
+        tab = Table(f"Kalman filter ({gain}), {rows.shape[0]} steps of the Kalman scenario, "
+                    f"{repeats} repeats")
+        tab.add("C step median, wall", c_med, "<= 2", py_med)
+        tab.add("C step p99, wall", c_p99)
+        tab.add("Python step median (peer)", py_med)
+        tab.print()
+        print(f"  largest estimate difference C vs Python: {dev:.1e} (the bar: 1e-9)")
 
 
-def bench_fmu(design) -> None:
+def bench_fmu(design, repeats: int) -> None:
     """doStep calls per second of the controller FMU through fmpy's FMU2Slave."""
     from mpc.cexport.fmu import FmuController, export_ctrl_fmu
 
+    n = 20000
     with tempfile.TemporaryDirectory() as tmp:
-        for name, py in (("lqri", baseline.LQRI(design)),
-                         ("mpc", MpcController(design, MpcConfig()))):
-            fmu = export_ctrl_fmu(cached_build(design, py, None), Path(tmp, f"{name}.fmu"))
+        for name, make in (("lqri", lambda: baseline.LQRI(design)),
+                           ("mpc", lambda: unshaped(MpcController(design, MpcConfig())))):
+            fmu = export_ctrl_fmu(cached_build(design, make(), None), Path(tmp, f"{name}.fmu"))
             ctrl = FmuController(fmu)
-            ctrl.reset()
-            f, n = ctrl.fmu, 20000
-            f.setReal([10], [0.3])
-            t0 = time.perf_counter()
-            for k in range(n):
-                f.doStep(currentCommunicationPoint=k * ctrl.dt, communicationStepSize=ctrl.dt)
-            rate = n / (time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            for k in range(n):
-                f.setReal([0, 1, 2], [0.01, 0.0, 0.0])
-                f.doStep(currentCommunicationPoint=(n + k) * ctrl.dt,
-                         communicationStepSize=ctrl.dt)
-                f.getReal([20, 21])
-            rate_io = n / (time.perf_counter() - t0)
+            alone, with_io, py_rate = [], [], []
+            for _ in range(repeats):
+                ctrl.reset()
+                f = ctrl.fmu
+                f.setReal([10], [0.3])
+                t0 = time.perf_counter()
+                for k in range(n):
+                    f.doStep(currentCommunicationPoint=k * ctrl.dt,
+                             communicationStepSize=ctrl.dt)
+                alone.append(n / (time.perf_counter() - t0))
+                t0 = time.perf_counter()
+                for k in range(n):
+                    f.setReal([0, 1, 2], [0.01, 0.0, 0.0])
+                    f.doStep(currentCommunicationPoint=(n + k) * ctrl.dt,
+                             communicationStepSize=ctrl.dt)
+                    f.getReal([20, 21])
+                with_io.append(n / (time.perf_counter() - t0))
+                py = make()  # the same steps through the Python controller: the peer
+                py.reset()
+                x, r = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]), np.array([0.3, 0, 0, 0])
+                m = n // 10
+                t0 = time.perf_counter()
+                for k in range(m):
+                    py.step(k * ctrl.dt, x, r)
+                py_rate.append(m / (time.perf_counter() - t0))
             ctrl.close()
-            print(f"controller FMU ({name}) through fmpy: {rate:,.0f} doStep/s alone, "
-                  f"{rate_io:,.0f}/s with setReal + getReal; target >= 50,000/s: "
-                  f"{'met' if rate >= 50000 else 'MISSED'}")
+            tab = Table(f"controller FMU ({name}) through fmpy, {n} doSteps, {repeats} repeats")
+            tab.add("doStep/s alone", alone, ">= 50000", py_rate, unit="/s")
+            tab.add("doStep/s with setReal + getReal", with_io, ">= 50000", py_rate, unit="/s")
+            tab.add("Python controller steps/s (peer)", py_rate, unit="/s")
+            tab.print()
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="repeats of each measurement")
+    args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error("--repeats must be at least 1")
     sys.path.insert(0, str(HERE.parent))
     design = params.preset("report_2019")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (wall-clock "
           "figures include the time other processes hold the CPU)")
-    bench_mpc(design)
-    bench_kalman(design)
-    bench_fmu(design)
+    bench_mpc(design, args.repeats)
+    bench_kalman(args.repeats)
+    bench_fmu(design, args.repeats)
     return 0
 
 

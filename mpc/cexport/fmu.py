@@ -28,6 +28,7 @@ from hw.fmu.export import FMI_HEADERS, UNITS, VERSION_SCRIPT, fmi_header_dir
 from hw.imu import IMU_NAMES, IMU_UNITS
 from hw.native import c_compiler
 from hw.references import REF_NAMES, REF_UNITS
+from mpc.cexport.export import CFLAGS
 
 MODEL_IDENTIFIER = "heli_ctrl"
 WRAPPER = "fmi2_ctrl.c"
@@ -59,8 +60,9 @@ TUNABLES = ([(30, "p_max", "rad", "soft pitch limit (MPC)"),
 def _guid(tree: Path) -> str:
     h = hashlib.sha256()
     for name in ("heli_ctrl_data.c", "heli_ctrl_dims.h", "heli_ctrl.c", "heli_ctrl.h",
-                 "heli_kalman.c"):
-        h.update((tree / name).read_bytes())
+                 "heli_kalman.c", "heli_kkt.c"):
+        if (tree / name).exists():  # heli_kkt.c: MPC trees only
+            h.update((tree / name).read_bytes())
     h.update(resources.files("mpc.cexport").joinpath(WRAPPER).read_bytes())
     return "{" + str(uuid.UUID(h.hexdigest()[:32])) + "}"
 
@@ -161,7 +163,7 @@ def export_ctrl_fmu(tree: Path, out: Path) -> Path:
         vscript.write_text(VERSION_SCRIPT.format(prefix="fmi2"))
         inc = [f"-I{src}", f"-I{src / 'osqp'}", f"-I{src / 'osqp/inc/public'}",
                f"-I{src / 'osqp/inc/private'}"]
-        cmd = [c_compiler(), "-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", *inc,
+        cmd = [c_compiler(), *CFLAGS.split(), "-shared", *inc,  # the flags of the tree's make
                *(str(src / f) for f in c_files), f"-Wl,--version-script={vscript}",
                "-Wl,-z,defs", "-o", str(bin_dir / f"{MODEL_IDENTIFIER}.so"), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -26,25 +26,30 @@
 #define HELI_KKT_CLONES
 #endif
 
-/* the dense copies below hold OSQP's numbers as they are */
-typedef char heli_kkt_float_is_double[sizeof(OSQPFloat) == sizeof(double) ? 1 : -1];
+#define NB_MAX ((M > N ? M : N) / 4 + 4) /* blocks of a packed matrix, at most */
+#define BIG (M > N ? M : N)
+
+/* A matrix packed by blocks of four columns (the last few alone): block b holds
+ * its columns col..col+w-1 over the rows [lo, lo + len) that hold their nonzeros,
+ * each column's len values in turn from val + off. Zeros outside the ranges are
+ * not stored; the ones inside are (the loops stay dense). */
+typedef struct {
+    int nb;
+    int col[NB_MAX], w[NB_MAX], lo[NB_MAX], len[NB_MAX], off[NB_MAX];
+} packed_t;
 
 static struct {
     const OSQPCscMatrix *P, *A; /* the workspace's matrices the copies are of (NULL: none) */
     const OSQPFloat *rho;       /* the workspace's rho vector (m) */
-    double Pd[N * N];           /* P, both triangles, column-major */
-    int p0[N], p1[N];           /* rows [p0, p1) of column j of P hold its nonzeros */
+    packed_t Pl;                /* P, both triangles */
+    double Pv[N * N];
     /* A and the reduced KKT inverse in permuted order: row l of the copies is row pr[l]
      * of A, column k is column pc[k] (chosen so each row's and each column's nonzeros
      * are close together: see choose_order) */
     int pr[M], pc[N];
-    double Ac[M * N];           /* A(pr, pc) column-major, for A x */
-    int c0[N], c1[N];           /* rows [c0, c1) of its column k hold the nonzeros */
-    double Ar[M * N];           /* A(pr, pc) row-major, for A' y */
-    int r0[M], r1[M];           /* columns [r0, r1) of its row l */
-    double Kinv[N * N];         /* (P + sigma I + A' diag(rho) A)^-1 (pc, pc) */
-    int k0[N], k1[N];           /* its ranges: all rows */
-    double work[(M > N ? M : N) * N]; /* A, then the Cholesky factor, while they are formed */
+    packed_t Acl, Arl, Kl;      /* A(pr, pc), A(pr, pc)', Kinv(pc, pc) */
+    double Acv[M * N], Arv[M * N], Kv[N * N];
+    double s1[BIG * N], s2[BIG * N], s3[N * N]; /* dense scratch while the copies are formed */
     double xp[N], vp[N], wp[M], tp[M];
     OSQPInt (*sparse_solve)(LinSysSolver *, OSQPVectorf *, OSQPInt); /* OSQP's, put back on failure */
 } kk;
@@ -64,31 +69,72 @@ static void scale(OSQPFloat *y, OSQPInt len, OSQPFloat beta)
     }
 }
 
-/* y += alpha a x over the columns j < ncol of the column-major a (leading dimension ld),
- * column j over its rows [lo_j, hi_j) (zeros outside). Four columns at a time, so that y
- * is loaded and stored once per four: the row loop vectorizes. */
-HELI_KKT_CLONES static void gaxpy(const double *a, int ld, int ncol, const int *lo, const int *hi,
-                  const double *restrict x, double alpha, double *restrict y)
+/* Nonzero range [lo, hi) of a vector (lo = hi = 0 when all zero). */
+static void nz_range(const double *a, int len, int *lo, int *hi)
 {
-    int j = 0;
-    for (; j + 4 <= ncol; j += 4) {
-        int l = lo[j], h = hi[j];
-        for (int k = 1; k < 4; k++) {
-            l = lo[j + k] < l ? lo[j + k] : l;
-            h = hi[j + k] > h ? hi[j + k] : h;
+    int l = 0, h = 0;
+    for (int i = 0; i < len; i++) {
+        if (a[i] != 0.0) {
+            if (h == 0)
+                l = i;
+            h = i + 1;
         }
-        const double *restrict a0 = a + (size_t)j * ld, *restrict a1 = a0 + ld;
-        const double *restrict a2 = a1 + ld, *restrict a3 = a2 + ld;
-        const double x0 = alpha * x[j], x1 = alpha * x[j + 1];
-        const double x2 = alpha * x[j + 2], x3 = alpha * x[j + 3];
-        for (int i = l; i < h; i++)
-            y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
     }
-    for (; j < ncol; j++) {
-        const double *restrict a0 = a + (size_t)j * ld;
-        const double x0 = alpha * x[j];
-        for (int i = lo[j]; i < hi[j]; i++)
-            y[i] += a0[i] * x0;
+    *lo = l;
+    *hi = h;
+}
+
+/* Pack the column-major dense (leading dimension ld, ncol columns) into p, val. */
+static void pack(packed_t *p, double *val, const double *dense, int ld, int ncol)
+{
+    int off = 0, nb = 0;
+    for (int j = 0; j < ncol; nb++) {
+        const int w = ncol - j >= 4 ? 4 : 1;
+        int lo = ld, hi = 0;
+        for (int k = 0; k < w; k++) {
+            int l, h;
+            nz_range(dense + (size_t)(j + k) * ld, ld, &l, &h);
+            if (h > l) {
+                lo = l < lo ? l : lo;
+                hi = h > hi ? h : hi;
+            }
+        }
+        if (hi <= lo)
+            lo = hi = 0;
+        p->col[nb] = j;
+        p->w[nb] = w;
+        p->lo[nb] = lo;
+        p->len[nb] = hi - lo;
+        p->off[nb] = off;
+        for (int k = 0; k < w; k++)
+            memcpy(val + off + k * (hi - lo), dense + (size_t)(j + k) * ld + lo,
+                   (size_t)(hi - lo) * sizeof(double));
+        off += w * (hi - lo);
+        j += w;
+    }
+    p->nb = nb;
+}
+
+/* y += alpha a x for the packed a. Four columns at a time, so that y is loaded and
+ * stored once per four: the row loop vectorizes. */
+HELI_KKT_CLONES static void gaxpy(const packed_t *p, const double *val,
+                                  const double *restrict x, double alpha, double *restrict y)
+{
+    for (int b = 0; b < p->nb; b++) {
+        const int j = p->col[b], n = p->len[b];
+        const double *restrict a0 = val + p->off[b];
+        double *restrict yb = y + p->lo[b];
+        if (p->w[b] == 4) {
+            const double *restrict a1 = a0 + n, *restrict a2 = a1 + n, *restrict a3 = a2 + n;
+            const double x0 = alpha * x[j], x1 = alpha * x[j + 1];
+            const double x2 = alpha * x[j + 2], x3 = alpha * x[j + 3];
+            for (int i = 0; i < n; i++)
+                yb[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
+        } else {
+            const double x0 = alpha * x[j];
+            for (int i = 0; i < n; i++)
+                yb[i] += a0[i] * x0;
+        }
     }
 }
 
@@ -98,7 +144,7 @@ static void perm_ax(const double *x, double *t)
     for (int k = 0; k < N; k++)
         kk.xp[k] = x[kk.pc[k]];
     memset(t, 0, M * sizeof(double));
-    gaxpy(kk.Ac, M, N, kk.c0, kk.c1, kk.xp, 1.0, t);
+    gaxpy(&kk.Acl, kk.Acv, kk.xp, 1.0, t);
 }
 
 void heli_kkt_Axpy(const OSQPCscMatrix *A, const OSQPFloat *x, OSQPFloat *y,
@@ -129,7 +175,7 @@ void heli_kkt_Atxpy(const OSQPCscMatrix *A, const OSQPFloat *x, OSQPFloat *y,
     for (int l = 0; l < M; l++)
         kk.wp[l] = x[kk.pr[l]];
     memset(kk.vp, 0, sizeof(kk.vp));
-    gaxpy(kk.Ar, N, M, kk.r0, kk.r1, kk.wp, 1.0, kk.vp);
+    gaxpy(&kk.Arl, kk.Arv, kk.wp, 1.0, kk.vp);
     for (int k = 0; k < N; k++)
         y[kk.pc[k]] += alpha * kk.vp[k];
 }
@@ -143,7 +189,7 @@ void heli_kkt_Axpy_sym_triu(const OSQPCscMatrix *P, const OSQPFloat *x, OSQPFloa
     }
     scale(y, N, beta);
     if (alpha != 0.0)
-        gaxpy(kk.Pd, N, N, kk.p0, kk.p1, x, alpha, y);
+        gaxpy(&kk.Pl, kk.Pv, x, alpha, y);
 }
 
 /* The KKT solve of one ADMM iteration (auxil.c update_xz_tilde): b = [bx; bz] in,
@@ -159,11 +205,11 @@ static OSQPInt kkt_solve(LinSysSolver *self, OSQPVectorf *b, OSQPInt admm_iter)
     }
     for (int k = 0; k < N; k++)
         kk.vp[k] = bv[kk.pc[k]];
-    gaxpy(kk.Ar, N, M, kk.r0, kk.r1, kk.wp, 1.0, kk.vp); /* v = bx + A' diag(rho) bz */
+    gaxpy(&kk.Arl, kk.Arv, kk.wp, 1.0, kk.vp); /* v = bx + A' diag(rho) bz */
     memset(kk.xp, 0, sizeof(kk.xp));
-    gaxpy(kk.Kinv, N, N, kk.k0, kk.k1, kk.vp, 1.0, kk.xp); /* x~ = Kinv v */
+    gaxpy(&kk.Kl, kk.Kv, kk.vp, 1.0, kk.xp); /* x~ = Kinv v */
     memset(kk.tp, 0, sizeof(kk.tp));
-    gaxpy(kk.Ac, M, N, kk.c0, kk.c1, kk.xp, 1.0, kk.tp); /* z~ = A x~ */
+    gaxpy(&kk.Acl, kk.Acv, kk.xp, 1.0, kk.tp); /* z~ = A x~ */
     for (int k = 0; k < N; k++)
         bv[kk.pc[k]] = kk.xp[k];
     for (int l = 0; l < M; l++)
@@ -171,27 +217,12 @@ static OSQPInt kkt_solve(LinSysSolver *self, OSQPVectorf *b, OSQPInt admm_iter)
     return 0;
 }
 
-/* Nonzero range [lo, hi) of a vector (lo = hi = 0 when all zero). */
-static void nz_range(const double *a, int len, int *lo, int *hi)
-{
-    int l = 0, h = 0;
-    for (int i = 0; i < len; i++) {
-        if (a[i] != 0.0) {
-            if (h == 0)
-                l = i;
-            h = i + 1;
-        }
-    }
-    *lo = l;
-    *hi = h;
-}
-
 /* Row order for the column order pc: rows by the position of their last, then
- * their first nonzero (nz: the pattern of A, row-major, original order). With
+ * their first nonzero (a: A row-major, original order). With
  * the nonzeros of each row contiguous and ending at increasing columns, the
  * rows of each column are then contiguous too. Returns the entries the range
  * loops of Ar and Ac visit (nonzeros and the zeros inside the ranges). */
-static long order_rows(const unsigned char *nz, const int *pc, int *pr)
+static long order_rows(const double *a, const int *pc, int *pr)
 {
     int first[M], last[M];
     long cost = 0;
@@ -199,7 +230,7 @@ static long order_rows(const unsigned char *nz, const int *pc, int *pr)
         first[i] = N;
         last[i] = -1;
         for (int k = 0; k < N; k++) {
-            if (nz[(size_t)i * N + pc[k]]) {
+            if (a[(size_t)i * N + pc[k]] != 0.0) {
                 first[i] = k < first[i] ? k : first[i];
                 last[i] = k;
             }
@@ -219,7 +250,7 @@ static long order_rows(const unsigned char *nz, const int *pc, int *pr)
     for (int k = 0; k < N; k++) {
         int lo = -1, hi = -1;
         for (int l = 0; l < M; l++) {
-            if (nz[(size_t)pr[l] * N + pc[k]]) {
+            if (a[(size_t)pr[l] * N + pc[k]] != 0.0) {
                 lo = lo < 0 ? l : lo;
                 hi = l;
             }
@@ -232,14 +263,14 @@ static long order_rows(const unsigned char *nz, const int *pc, int *pr)
 /* The column order (a rotation: the QP's slack variables, its last columns, can
  * move in front of the moves) and the row order with the fewest entries in the
  * range loops. Any order gives the same products; the order only saves work. */
-static void choose_order(const unsigned char *nz)
+static void choose_order(const double *a)
 {
     long best = -1;
     int pc[N], pr[M];
     for (int r = 0; r < N; r++) {
         for (int k = 0; k < N; k++)
             pc[k] = (k + N - r) % N;
-        long cost = order_rows(nz, pc, pr);
+        long cost = order_rows(a, pc, pr);
         if (best < 0 || cost < best) {
             best = cost;
             memcpy(kk.pc, pc, sizeof(pc));
@@ -301,52 +332,40 @@ int heli_kkt_install(OSQPSolver *solver)
         return -1;
     const OSQPCscMatrix *P = w->data->P->csc, *A = w->data->A->csc;
     const OSQPFloat *rho = w->rho_vec->values;
-    static unsigned char nz[M * N];
-    double *a = kk.work; /* A row-major, original order, while the order is chosen */
-    memset(kk.Pd, 0, sizeof(kk.Pd));
-    memset(nz, 0, sizeof(nz));
-    memset(a, 0, M * N * sizeof(double));
-    for (int j = 0; j < N; j++) {
-        for (OSQPInt p = P->p[j]; p < P->p[j + 1]; p++) { /* upper triangle: i <= j */
-            OSQPInt i = P->i[p];
-            kk.Pd[(size_t)j * N + i] = P->x[p];
-            kk.Pd[(size_t)i * N + j] = P->x[p];
-        }
-        for (OSQPInt p = A->p[j]; p < A->p[j + 1]; p++) {
+    double *a = kk.s1, *d = kk.s2, *K = kk.s3;
+    memset(a, 0, (size_t)M * N * sizeof(double)); /* A row-major, original order */
+    for (int j = 0; j < N; j++)
+        for (OSQPInt p = A->p[j]; p < A->p[j + 1]; p++)
             a[(size_t)A->i[p] * N + j] = A->x[p];
-            nz[(size_t)A->i[p] * N + j] = A->x[p] != 0.0;
-        }
-    }
-    choose_order(nz);
-    for (int l = 0; l < M; l++) {
-        for (int k = 0; k < N; k++) {
-            const double v = a[(size_t)kk.pr[l] * N + kk.pc[k]];
-            kk.Ac[(size_t)k * M + l] = v;
-            kk.Ar[(size_t)l * N + k] = v;
-        }
-    }
-    for (int j = 0; j < N; j++) {
-        nz_range(kk.Pd + (size_t)j * N, N, &kk.p0[j], &kk.p1[j]);
-        nz_range(kk.Ac + (size_t)j * M, M, &kk.c0[j], &kk.c1[j]);
-    }
+    choose_order(a);
     for (int l = 0; l < M; l++)
-        nz_range(kk.Ar + (size_t)l * N, N, &kk.r0[l], &kk.r1[l]);
-    /* K = P + sigma I + A' diag(rho) A: the matrix of the reduced KKT system */
-    const double sigma = solver->settings->sigma;
-    for (int k = 0; k < N; k++) {
-        for (int h = 0; h < N; h++) {
-            double s = kk.Pd[(size_t)kk.pc[k] * N + kk.pc[h]] + (h == k ? sigma : 0.0);
-            for (int l = 0; l < M; l++)
-                s += rho[kk.pr[l]] * kk.Ar[(size_t)l * N + h] * kk.Ar[(size_t)l * N + k];
-            kk.work[(size_t)k * N + h] = s;
+        for (int k = 0; k < N; k++)
+            d[(size_t)k * M + l] = a[(size_t)kk.pr[l] * N + kk.pc[k]];
+    pack(&kk.Acl, kk.Acv, d, M, N);
+    for (int l = 0; l < M; l++)
+        for (int k = 0; k < N; k++)
+            d[(size_t)l * N + k] = a[(size_t)kk.pr[l] * N + kk.pc[k]];
+    pack(&kk.Arl, kk.Arv, d, N, M);
+    memset(d, 0, (size_t)N * N * sizeof(double)); /* P, both triangles */
+    for (int j = 0; j < N; j++)
+        for (OSQPInt p = P->p[j]; p < P->p[j + 1]; p++) { /* upper triangle: i <= j */
+            d[(size_t)j * N + P->i[p]] = P->x[p];
+            d[(size_t)P->i[p] * N + j] = P->x[p];
         }
-    }
-    if (spd_inverse(kk.work, kk.Kinv) != 0)
+    pack(&kk.Pl, kk.Pv, d, N, N);
+    /* K = P + sigma I + A' diag(rho) A (pc, pc): the matrix of the reduced KKT system */
+    const double sigma = solver->settings->sigma;
+    for (int k = 0; k < N; k++)
+        for (int h = 0; h < N; h++) {
+            const int i = kk.pc[h], j = kk.pc[k];
+            double s = d[(size_t)j * N + i] + (h == k ? sigma : 0.0);
+            for (int r = 0; r < M; r++)
+                s += rho[r] * a[(size_t)r * N + i] * a[(size_t)r * N + j];
+            K[(size_t)k * N + h] = s;
+        }
+    if (spd_inverse(K, d) != 0)
         return -1;
-    for (int k = 0; k < N; k++) {
-        kk.k0[k] = 0;
-        kk.k1[k] = N;
-    }
+    pack(&kk.Kl, kk.Kv, d, N, N);
     kk.rho = rho;
     kk.P = P;
     kk.A = A;
