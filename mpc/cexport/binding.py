@@ -29,6 +29,7 @@ from hw.sim import PLANT_DT
 from mpc.cexport.export import LIB
 
 N_COUNTERS = 13
+_perf, _cpu = time.perf_counter, time.thread_time
 _LIBS: dict[str, ctypes.CDLL] = {}
 _OWNERS: dict[str, CController] = {}
 
@@ -104,6 +105,9 @@ class CController:
                                                   ("enc", self._enc), ("imu", self._imu),
                                                   ("ucmd", self._ucmd), ("xo", self._xo))}
         self._log: list[tuple[int, int, int, float, float]] = []
+        self._control = self.lib.heli_ctrl_control
+        self._ctxp = ctypes.addressof(self._ctx)
+        self._px, self._pr, self._pu = self._p["x"], self._p["r"], self._p["u"]
 
     def lib_param_dt(self) -> float:
         # the data's dt is the first double after two ints (heli_ctrl_data_t layout)
@@ -116,14 +120,13 @@ class CController:
 
     def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
         """[Vf, Vb] (2,) V from the estimate x_hat (6,) and the references r (4,)."""
-        t0, c0 = time.perf_counter(), time.thread_time()
+        # the loop's hot path: names bound once (__init__), integer addresses, no lookups
+        t0, c0 = _perf(), _cpu()
         self._x[:] = x_hat
         self._r[:] = r
-        p = self._p
-        self.lib.heli_ctrl_control(self._ctx, t, p["x"], p["r"], p["u"], self._st)
+        self._control(self._ctxp, t, self._px, self._pr, self._pu, self._st)
         st = self.status
-        self._log.append((st.source, st.cause, st.iterations,
-                          time.perf_counter() - t0, time.thread_time() - c0))
+        self._log.append((st.source, st.cause, st.iterations, _perf() - t0, _cpu() - c0))
         return self._u.copy()
 
     def step_sensors(self, t: float, encoders: np.ndarray, imu: np.ndarray | None,

@@ -124,7 +124,8 @@ def makefile(has_mpc: bool) -> str:
 # the design). -march=<the target's CPU> may be added for a target known in advance
 # (the commands do not change with it); the default build runs on any CPU of its
 # architecture. -DHELI_KKT_NO_CLONES: one generic version of heli_kkt.c's loops
-# (else GCC on x86-64 glibc also builds an AVX2 one, chosen at load time).
+# (else GCC on x86-64 glibc also builds an AVX2 one, chosen at load time);
+# -DHELI_KKT_OFF: OSQP's own sparse linear algebra (slower, less static memory).
 CC ?= gcc
 CFLAGS ?= {CFLAGS}
 {osqp}SRC = heli_ctrl.c heli_kalman.c heli_ctrl_data.c $(OSQP_SRC)

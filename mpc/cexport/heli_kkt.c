@@ -15,6 +15,31 @@
 #define N HELI_MPC_N
 #define M HELI_MPC_M
 
+#ifdef HELI_KKT_OFF
+/* OSQP's own sparse linear algebra throughout (the same iterates up to rounding,
+ * about three times the step time, none of the dense copies' static memory) */
+int heli_kkt_install(OSQPSolver *solver) { return solver && solver->work ? 0 : -1; }
+
+void heli_kkt_Axpy(const OSQPCscMatrix *A, const OSQPFloat *x, OSQPFloat *y,
+                   OSQPFloat alpha, OSQPFloat beta)
+{
+    csc_Axpy(A, x, y, alpha, beta);
+}
+
+void heli_kkt_Atxpy(const OSQPCscMatrix *A, const OSQPFloat *x, OSQPFloat *y,
+                    OSQPFloat alpha, OSQPFloat beta)
+{
+    csc_Atxpy(A, x, y, alpha, beta);
+}
+
+void heli_kkt_Axpy_sym_triu(const OSQPCscMatrix *P, const OSQPFloat *x, OSQPFloat *y,
+                            OSQPFloat alpha, OSQPFloat beta)
+{
+    csc_Axpy_sym_triu(P, x, y, alpha, beta);
+}
+
+#else
+
 /* With GCC on x86-64 glibc targets the range loops are also compiled for AVX2 and the
  * loader picks the version the CPU runs (the build stays for any x86-64, with no
  * -march). The loops are elementwise, a*b + c unfused (-ffp-contract=off): both
@@ -372,3 +397,5 @@ int heli_kkt_install(OSQPSolver *solver)
     w->linsys_solver->solve = &kkt_solve;
     return 0;
 }
+
+#endif /* HELI_KKT_OFF */

@@ -23,6 +23,9 @@
  * (sums in another order). Every matrix other than the workspace's P and A
  * goes to OSQP's own csc_* function. Nothing is allocated: the dense copies
  * are static arrays of the build's sizes (heli_ctrl_dims.h).
+ *
+ * Built with -DHELI_KKT_OFF, every function forwards to OSQP's own sparse code
+ * (for a target short of static memory, or to compare the two).
  */
 #ifndef HELI_KKT_H
 #define HELI_KKT_H
