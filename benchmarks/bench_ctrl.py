@@ -156,15 +156,19 @@ def python_mpc_run(design, cfg, rows):
 
 
 def binding_run(ctrl: CController, rows):
-    """(commands (n, 2), step us (n,)) through the ctypes binding, timed in Python."""
+    """(commands (n, 2), step us (n,)) through the ctypes binding, timed in Python
+    around the call alone (the inputs sliced before, the command stored after)."""
     ctrl.reset()
-    u = np.empty((rows.shape[0], 2))
-    ts = np.empty(rows.shape[0])
-    for k, r in enumerate(rows):
-        t0 = time.perf_counter()
-        u[k] = ctrl.step(r[0], r[1:7], r[7:])
-        ts[k] = time.perf_counter() - t0
-    return u, ts * 1e6
+    args = [(float(r[0]), r[1:7].copy(), r[7:].copy()) for r in rows]
+    u = [None] * len(args)
+    ts = np.empty(len(args))
+    perf, step = time.perf_counter, ctrl.step
+    for k, (t, x, ref) in enumerate(args):
+        t0 = perf()
+        v = step(t, x, ref)
+        ts[k] = perf() - t0
+        u[k] = v
+    return np.array(u), ts * 1e6
 
 
 def bench_mpc(design, repeats: int) -> None:
@@ -273,7 +277,7 @@ def bench_fmu(design, repeats: int) -> None:
                            ("mpc", lambda: unshaped(MpcController(design, MpcConfig())))):
             fmu = export_ctrl_fmu(cached_build(design, make(), None), Path(tmp, f"{name}.fmu"))
             ctrl = FmuController(fmu)
-            alone, with_io, py_rate = [], [], []
+            alone, with_io, py_rate, iters = [], [], [], []
             for _ in range(repeats):
                 ctrl.reset()
                 f = ctrl.fmu
@@ -290,6 +294,7 @@ def bench_fmu(design, repeats: int) -> None:
                              communicationStepSize=ctrl.dt)
                     f.getReal([20, 21])
                 with_io.append(n / (time.perf_counter() - t0))
+                iters.append(float(f.getInteger([2])[0]))  # the last step's QP iterations
                 py = make()  # the same steps through the Python controller: the peer
                 py.reset()
                 x, r = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]), np.array([0.3, 0, 0, 0])
@@ -303,6 +308,8 @@ def bench_fmu(design, repeats: int) -> None:
             tab.add("doStep/s alone", alone, ">= 50000", py_rate, unit="/s")
             tab.add("doStep/s with setReal + getReal", with_io, ">= 50000", py_rate, unit="/s")
             tab.add("Python controller steps/s (peer)", py_rate, unit="/s")
+            if name == "mpc":  # a doStep is one MPC step: its rate is bounded by the step
+                tab.add("QP iterations of the last doStep", iters, unit="")
             tab.print()
 
 

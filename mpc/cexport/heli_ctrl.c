@@ -28,6 +28,10 @@ enum { ROW_FIXED = 0, ROW_MOTOR = 1, ROW_P_LO = 2, ROW_P_HI = 3, ROW_E_LO = 4, R
 
 #if HELI_MPC_N > 0
 static const heli_ctrl_t *solver_owner; /* the one context using the generated workspace */
+/* Per constraint row, which parameter maps are nonzero (bit 0: Gl, bit 1: Gu) and
+ * whether Gu is Gl (bit 2): the bounds' products skip the zero rows (one-sided soft
+ * limits, slack bounds) and compute a shared row once. Set by init. */
+static unsigned char g_rows[HELI_MPC_M];
 #endif
 
 static double clampd(double v, double lo, double hi)
@@ -168,6 +172,16 @@ int heli_ctrl_init(heli_ctrl_t *ctx, const heli_ctrl_data_t *data)
         return -1;
     }
     solver_owner = ctx;
+    for (int i = 0; i < HELI_MPC_M; i++) {
+        const double *gl = data->Gl + i * HELI_MPC_NPI, *gu = data->Gu + i * HELI_MPC_NPI;
+        int kind = 4;
+        for (int j = 0; j < HELI_MPC_NPI; j++) {
+            kind |= (gl[j] != 0.0) | (gu[j] != 0.0) << 1;
+            if (gl[j] != gu[j])
+                kind &= ~4;
+        }
+        g_rows[i] = (unsigned char)kind;
+    }
 #endif
     memset(ctx, 0, sizeof(*ctx));
     ctx->d = data;
@@ -501,11 +515,16 @@ static void mpc_control(heli_ctrl_t *ctx, double t, const double xh[6], const do
     }
     for (int i = 0; i < HELI_MPC_M; i++) {
         const double *gl = d->Gl + i * HELI_MPC_NPI, *gu = d->Gu + i * HELI_MPC_NPI;
+        const int g = g_rows[i];
         double sl = 0.0, su = 0.0;
-        for (int j = 0; j < HELI_MPC_NPI; j++) {
-            sl += gl[j] * pi[j];
-            su += gu[j] * pi[j];
-        }
+        if (g & 1)
+            for (int j = 0; j < HELI_MPC_NPI; j++)
+                sl += gl[j] * pi[j];
+        if (g & 4)
+            su = sl;
+        else if (g & 2)
+            for (int j = 0; j < HELI_MPC_NPI; j++)
+                su += gu[j] * pi[j];
         double lo = ctx->l0[i] + sl, hi = ctx->u0[i] + su;
         ctx->lo[i] = lo > -INF ? lo : -INF;
         ctx->hi[i] = hi < INF ? hi : INF;
