@@ -277,24 +277,29 @@ def bench_fmu(design, repeats: int) -> None:
                            ("mpc", lambda: unshaped(MpcController(design, MpcConfig())))):
             fmu = export_ctrl_fmu(cached_build(design, make(), None), Path(tmp, f"{name}.fmu"))
             ctrl = FmuController(fmu)
-            alone, with_io, py_rate, iters = [], [], [], []
+            alone, with_io, py_rate, iters, call_us = [], [], [], [], []
             for _ in range(repeats):
                 ctrl.reset()
                 f = ctrl.fmu
                 f.setReal([10], [0.3])
-                t0 = time.perf_counter()
+                ts = np.empty(n)
+                perf, do_step, dt = time.perf_counter, f.doStep, ctrl.dt
                 for k in range(n):
-                    f.doStep(currentCommunicationPoint=k * ctrl.dt,
-                             communicationStepSize=ctrl.dt)
-                alone.append(n / (time.perf_counter() - t0))
+                    t0 = perf()
+                    do_step(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+                    ts[k] = perf() - t0
+                alone.append(n / ts.sum())
+                call_us.append(float(np.median(ts) * 1e6))
+                its = 0
                 t0 = time.perf_counter()
                 for k in range(n):
                     f.setReal([0, 1, 2], [0.01, 0.0, 0.0])
                     f.doStep(currentCommunicationPoint=(n + k) * ctrl.dt,
                              communicationStepSize=ctrl.dt)
                     f.getReal([20, 21])
+                    its += f.getInteger([2])[0]  # the step's QP iterations
                 with_io.append(n / (time.perf_counter() - t0))
-                iters.append(float(f.getInteger([2])[0]))  # the last step's QP iterations
+                iters.append(its / n)
                 py = make()  # the same steps through the Python controller: the peer
                 py.reset()
                 x, r = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]), np.array([0.3, 0, 0, 0])
@@ -306,10 +311,13 @@ def bench_fmu(design, repeats: int) -> None:
             ctrl.close()
             tab = Table(f"controller FMU ({name}) through fmpy, {n} doSteps, {repeats} repeats")
             tab.add("doStep/s alone", alone, ">= 50000", py_rate, unit="/s")
-            tab.add("doStep/s with setReal + getReal", with_io, ">= 50000", py_rate, unit="/s")
+            # the rate is a mean: it carries the time other processes held the CPU
+            tab.add("doStep call, median", call_us)
+            tab.add("doStep/s with set/getReal, getInteger", with_io, ">= 50000", py_rate,
+                    unit="/s")
             tab.add("Python controller steps/s (peer)", py_rate, unit="/s")
             if name == "mpc":  # a doStep is one MPC step: its rate is bounded by the step
-                tab.add("QP iterations of the last doStep", iters, unit="")
+                tab.add("QP iterations per doStep, mean", iters, unit="")
             tab.print()
 
 
