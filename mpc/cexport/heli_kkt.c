@@ -76,7 +76,8 @@ static struct {
     double Acv[M * N], Arv[M * N], Kv[N * N];
     double s1[BIG * N], s2[BIG * N], s3[N * N]; /* dense scratch while the copies are formed */
     double xp[N], vp[N], wp[M], tp[M];
-    OSQPInt (*sparse_solve)(LinSysSolver *, OSQPVectorf *, OSQPInt); /* OSQP's, put back on failure */
+    /* OSQP's own KKT solve, put back when an install fails */
+    OSQPInt (*sparse_solve)(LinSysSolver *, OSQPVectorf *, OSQPInt);
 } kk;
 
 /* y = beta y with csc_math.c's special cases (beta 0 sets y to zero, whatever it held) */

@@ -17,9 +17,9 @@
  *     functions of the same arguments).
  *
  * The condensed QP is small and dense (a dense (2N, 2N) Hessian, constraint
- * rows that couple most of the moves): dense loops over each row's and
- * column's nonzero range vectorize, where compressed-column loops go through
- * an index per entry. The iterates equal the sparse ones up to rounding
+ * rows that couple most of the moves): dense loops over each column block's
+ * nonzero rows (rows and columns reordered so the ranges are tight) vectorize,
+ * where compressed-column loops go through an index per entry. The iterates equal the sparse ones up to rounding
  * (sums in another order). Every matrix other than the workspace's P and A
  * goes to OSQP's own csc_* function. Nothing is allocated: the dense copies
  * are static arrays of the build's sizes (heli_ctrl_dims.h).
