@@ -264,8 +264,8 @@ static long order_rows(const double *a, const int *pc, int *pr)
         cost += last[i] >= first[i] ? last[i] - first[i] + 1 : 0;
         pr[i] = i;
     }
-    for (int a = 1; a < M; a++) { /* stable insertion sort by (last, first) */
-        int i = pr[a], b = a;
+    for (int s = 1; s < M; s++) { /* stable insertion sort by (last, first) */
+        int i = pr[s], b = s;
         while (b > 0 && (last[pr[b - 1]] > last[i]
                          || (last[pr[b - 1]] == last[i] && first[pr[b - 1]] > first[i]))) {
             pr[b] = pr[b - 1];
