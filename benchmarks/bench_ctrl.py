@@ -13,7 +13,7 @@ Usage::
   own step timing, and OSQP's own ``solve_time``), in this run; the
   commands of the three are compared.
 * Kalman filter: the (u, encoders, IMU) of 10 s of heli-compare's Kalman
-  scenario, through the C filter (gap gains and time-varying) and the
+  scenario, through the C filter (gains by gap, by phase, time-varying) and the
   Python one.
 * The controller FMU: doStep calls per second through fmpy's low-level
   ``FMU2Slave`` (the LQR+I and the MPC), beside the Python controller's
@@ -238,7 +238,7 @@ def kalman_rows():
 
 def bench_kalman(repeats: int) -> None:
     rows, meas, design, seed = kalman_rows()
-    for gain in ("gap", "time-varying"):
+    for gain in ("gap", "periodic", "time-varying"):
         e2, _ = kalman_estimator(design, gain, seed)
         folder = cached_build(design, baseline.LQRI(design), e2)
         c_med, c_p99, py_med, dev = [], [], [], 0.0
