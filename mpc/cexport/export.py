@@ -18,8 +18,9 @@ The MPC's QP is generated from the very OSQP workspace the Python
 controller set up (:class:`mpc.qp.CondensedQp`), before any solve, so the
 generated solver starts where the Python one starts. Its ADMM runs as
 generated; the linear algebra of each iteration is heli_kkt's (the reduced
-KKT system with its inverse formed once, dense products over each row's
-nonzero range), which gives the sparse code's iterates up to rounding.
+KKT system with its inverse formed once, dense products over the nonzero rows
+of each block of columns), which gives the sparse code's iterates up to
+rounding.
 """
 
 from __future__ import annotations
