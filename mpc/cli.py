@@ -29,7 +29,7 @@ from hw import params as hparams
 from hw.files import check_output_dir, output_dir
 from mpc import scenarios as S
 from mpc.compare import run_all
-from mpc.design import MpcConfig, check_config
+from mpc.design import DESIGNS, MpcConfig, options_config
 from mpc.report import check, checks_table, write_all
 
 
@@ -43,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenarios", default="all",
                     help=f"'all' or a comma-separated list of: {', '.join(S.SCENARIOS)}")
     ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--mpc-design", choices=DESIGNS, default="present",
+                    help="MPC design: present (uniform blocks, --block x --n-blocks) or lean "
+                         "(3 non-uniform blocks, 8 variables x 12 rows; mpc.design.LEAN)")
     ap.add_argument("--p-max", type=cli.positive(1.5, "rad"), default=MpcConfig.p_max,
                     help="soft pitch limit of the MPC (and travel-loop saturation), rad")
     ap.add_argument("--block", type=cli.count(1, 500), default=MpcConfig.block,
@@ -70,8 +73,7 @@ def _run(args) -> int:
     other = hparams.resolve(args.params) if args.params else S.perturbed(design)
     scs = S.select(args.scenarios)
     cli.refuse_if_too_big(f"--n-blocks {args.n_blocks}", condensed_bytes(args.n_blocks))
-    cfg = MpcConfig(p_max=args.p_max, block=args.block, n_blocks=args.n_blocks)
-    check_config(cfg)
+    cfg = options_config(args.mpc_design, args.p_max, args.block, args.n_blocks)
     out = check_output_dir(args.out, KIND, force=args.force)
     prog = cli.Progress.for_args("heli-compare", args)
 
@@ -80,8 +82,7 @@ def _run(args) -> int:
 
     results = run_all(scs, design, other, cfg, progress=progress, c_code=tuple(args.controller))
     meta = {"design": design.name, "other_plant": other.name,
-            "mpc": f"{cfg.n_blocks} blocks x {cfg.block} steps of {cfg.dt * 1e3:g} ms "
-                   f"(horizon {cfg.horizon:g} s), p_max {cfg.p_max:g} rad, "
+            "mpc": f"{args.mpc_design}: {cfg.describe()}, p_max {cfg.p_max:g} rad, "
                    f"soft weight {cfg.soft_weight:g}",
             "machine": f"{platform.machine()} {platform.python_version()}",
             "timing": "wall clock of each MPC step on this machine, shared CPU",

@@ -138,7 +138,7 @@ class MpcController:
         self._trk = list(self.pred.tracked)
         self._ch = list(self.pred.ref_channels)
         self._travel_ch = np.array([c == Ref.LAMBDA for c in self._ch])
-        self._tb = self.cfg.block * self.cfg.dt
+        self._t_blocks = np.array(self.cfg.block_times())  # block starts and the end, s
         lay = self.qp.layout
         self._soft = self.qp.soft_rows
         self._nc = lay.nc
@@ -235,8 +235,8 @@ class MpcController:
             self._plan_t = t
             u, src = self._plan[0].copy(), Source.QP
         else:
-            k = int((t - self._plan_t + 1e-9) // self._tb) if self._plan is not None else -1
-            if self._plan is not None and 0 <= k < lay.n_blocks:
+            k = self._plan_block(t)
+            if k >= 0:
                 u, src = self._plan[k].copy(), Source.PLAN
             else:
                 u, src = u_ref - pr.K @ dz, Source.LQR
@@ -282,10 +282,23 @@ class MpcController:
         y = self.qp.y[self._soft]
         return float(y @ y) > 1e-4  # some |multiplier| above ~1e-2
 
+    def _plan_block(self, t: float) -> int:
+        """Block of the stored plan that covers time t, or -1 (none, or it ran out).
+
+        The 1e-9 s keeps a step that lands on a block start (up to rounding) in
+        the block it starts.
+        """
+        if self._plan is None:
+            return -1
+        s = t - self._plan_t + 1e-9
+        if not (s >= 0.0 and s < self._t_blocks[-1]):
+            return -1
+        return int(np.searchsorted(self._t_blocks, s, side="right")) - 1
+
     def _plan_or_hover(self, t: float) -> tuple[np.ndarray, Source]:
         """The previous plan at time t while it lasts, else the design's hover input."""
-        k = int((t - self._plan_t + 1e-9) // self._tb) if self._plan is not None else -1
-        if self._plan is not None and 0 <= k < self.qp.layout.n_blocks:
+        k = self._plan_block(t)
+        if k >= 0:
             return self._to_motors(self._plan[k]), Source.PLAN
         return self._safe_input(), Source.HOVER
 

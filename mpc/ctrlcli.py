@@ -23,7 +23,7 @@ from pathlib import Path
 from hw import params as hparams
 from hw.errors import ConfigError, HelilabError
 from mpc.cexport.export import CONTROLLERS, ESTIMATORS, KALMAN_GAINS, ExportSpec, export
-from mpc.design import MpcConfig, check_config
+from mpc.design import DESIGNS, MpcConfig, options_config
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -42,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="parameters the controller is designed on (preset or TOML)")
     ex.add_argument("--design", default=None,
                     help="alias of --params (the design parameters); wins when both given")
+    ex.add_argument("--mpc-design", choices=DESIGNS, default="present",
+                    help="MPC design: present (uniform blocks, --block x --n-blocks) or lean "
+                         "(3 non-uniform blocks, 8 variables x 12 rows; mpc.design.LEAN)")
     ex.add_argument("--p-max", type=float, default=MpcConfig.p_max,
                     help="MPC soft pitch limit, rad")
     ex.add_argument("--block", type=int, default=MpcConfig.block, help="MPC block length, steps")
@@ -63,9 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         spec_name = args.design or args.params
         design = hparams.resolve(spec_name)
-        cfg = MpcConfig(p_max=args.p_max, block=args.block, n_blocks=args.n_blocks,
-                        du_max=args.du_max)
-        check_config(cfg)
+        cfg = options_config(args.mpc_design, args.p_max, args.block, args.n_blocks,
+                             du_max=args.du_max)
         spec = ExportSpec(controller=args.controller, estimator=args.estimator,
                           kalman_gain=args.kalman_gain, mpc=cfg, seed=args.seed)
         spec.check()

@@ -107,6 +107,18 @@ class MpcConfig:
         Optional rate limit on [Vs, Vd], V/s (None: no rate constraint).
     osqp
         Solver settings; fixed rho (no adaptation), so runs repeat exactly.
+    blocks
+        Non-uniform move blocking: the length of each block in loop steps
+        (``n_blocks`` of them; needs ``prestabilize``), in place of ``block``
+        repeated. None: uniform blocks of ``block`` steps.
+    pitch_at, e_at, motor_at
+        Explicit blocks carrying the soft pitch limit (end states, 1..N), the
+        soft elevation limit (1..N) and the per-motor clamp (starting inputs,
+        0..N-1, always 0), in place of the ``soft_dense`` / ``soft_stride`` /
+        ``e_stride`` rules. None: the rules.
+
+    :meth:`lean` is the small design of :data:`LEAN` (see there);
+    :func:`config_for` builds either design by name.
     """
 
     mode: Mode = Mode.PITCH_ERATE
@@ -124,9 +136,30 @@ class MpcConfig:
     du_max: float | None = None
     dt: float = PLANT_DT
     osqp: dict = field(default_factory=lambda: dict(OSQP_SETTINGS))
+    blocks: tuple[int, ...] | None = None
+    pitch_at: tuple[int, ...] | None = None
+    e_at: tuple[int, ...] | None = None
+    motor_at: tuple[int, ...] | None = None
+
+    def block_lengths(self) -> tuple[int, ...]:
+        """Length of each block, loop steps (N,): ``blocks``, else ``block`` N times."""
+        return tuple(self.blocks) if self.blocks is not None else (self.block,) * self.n_blocks
+
+    def block_times(self) -> tuple[float, ...]:
+        """Start time of each block and the horizon's end, s (N + 1,), from now.
+
+        Uniform blocking: ``k * (block * dt)``, the products the design has
+        always used; non-uniform: the step count before block k times dt.
+        """
+        if self.blocks is None:
+            tb = self.block * self.dt
+            return tuple(k * tb for k in range(self.n_blocks + 1))
+        return tuple(float(s) * self.dt for s in np.concatenate([[0], np.cumsum(self.blocks)]))
 
     def pitch_points(self) -> tuple[int, ...]:
         """Blocks k (1..N) whose end state carries the soft pitch limit."""
+        if self.pitch_at is not None:
+            return tuple(self.pitch_at)
         n = self.n_blocks
         return tuple(k for k in range(1, n + 1)
                      if k <= self.soft_dense or k % self.soft_stride == 0 or k == n)
@@ -140,19 +173,115 @@ class MpcConfig:
         blocks, then every ``soft_stride``-th. The first move is always clamped.
         """
         n = self.n_blocks
+        if self.motor_at is not None:
+            return tuple(self.motor_at)
         if not self.prestabilize:
             return tuple(range(n))
         return tuple(k for k in range(n) if k < self.soft_dense or k % self.soft_stride == 0)
 
     def e_points(self) -> tuple[int, ...]:
         """Blocks k (1..N) whose end state carries the soft elevation limit."""
+        if self.e_at is not None:
+            return tuple(self.e_at)
         n = self.n_blocks
         return tuple(k for k in range(1, n + 1) if k % self.e_stride == 0 or k == n)
 
     @property
     def horizon(self) -> float:
         """Prediction horizon, s."""
+        if self.blocks is not None:
+            return sum(self.blocks) * self.dt
         return self.block * self.n_blocks * self.dt
+
+    @classmethod
+    def lean(cls, **changes) -> MpcConfig:
+        """The lean design (:data:`LEAN`), with ``changes`` to its other fields."""
+        return cls(**{**LEAN, **changes})
+
+    def describe(self) -> str:
+        """The blocking in words, e.g. ``"30 blocks x 25 steps of 2 ms (horizon 1.5 s)"``."""
+        ms = f"{self.dt * 1e3:g} ms"
+        if self.blocks is None:
+            head = f"{self.n_blocks} blocks x {self.block} steps of {ms}"
+        else:
+            head = f"{self.n_blocks} blocks of {', '.join(map(str, self.blocks))} steps of {ms}"
+        return f"{head} (horizon {self.horizon:g} s)"
+
+
+#: The MPC designs by name: ``present`` (the defaults of :class:`MpcConfig`)
+#: and ``lean`` (:data:`LEAN`).
+DESIGNS = ("present", "lean")
+
+#: The lean design: the same weights, limits, soft-limit penalty, solver
+#: settings and 2 ms LQR as the present one, in a QP of 8 variables and 12
+#: rows (the present: 62 and 98), for a C step under 10 us.
+#:
+#: * Blocks of 10, 40 and 150 steps (20 ms, 80 ms, 300 ms: short first,
+#:   long last; horizon 0.4 s against 1.5 s). Pre-stabilized, the decision
+#:   v_k is the correction to the 2 ms LQR u = -K z inside the prediction,
+#:   and the terminal cost is that LQR's DARE solution P. Whatever the block
+#:   lengths, z_N' P z_N is then the exact cost of the LQR running on from
+#:   the end of the horizon, so the finite-horizon cost is the infinite-horizon
+#:   cost of "corrections over the horizon, the LQR after it", and v = 0 (the
+#:   LQR) is optimal wherever no limit binds. P is a Lyapunov function of the
+#:   LQR loop with equality in its decrease condition, the terminal-cost
+#:   ingredient of Mayne, Rawlings, Rao & Scokaert (2000), "Constrained model
+#:   predictive control: stability and optimality", Automatica 36, 789-814:
+#:   the closed loop is stable wherever the limits no longer bind at the
+#:   horizon's end, and the horizon only has to cover the time the limits
+#:   bind, not the loop's settling (the constrained LQR of Scokaert &
+#:   Rawlings (1998), IEEE TAC 43, 1163-1169). Here the clamp binds for the
+#:   first tens of ms of a step and the pitch limit while the travel loop
+#:   accelerates; 0.4 s covers both (2 blocks of 10 + 190 steps did not: IAE
+#:   up to 6.5 % off on pitch_erate_large). The soft limits keep every QP
+#:   feasible, so no terminal set is imposed; move blocking gives up the
+#:   shifted-plan argument of recursive feasibility (Cagienard, Grieder,
+#:   Kerrigan & Morari (2007), J. Process Control 17, 563-570), which the
+#:   fallback chain of :mod:`mpc.controller` covers.
+#: * Clamp rows (both motors, lower and upper bound in one row) on the inputs
+#:   at the start of blocks 0 and 1 (now and 20 ms ahead): 4 rows. With the
+#:   clamp only now, the plan's second input ran into the clamp unseen and
+#:   pitch_erate_large's IAE rose 2.4 %.
+#: * Soft pitch limit at the ends of blocks 2 and 3 (100 ms and 400 ms): 4
+#:   rows; the pitch moves too little in 20 ms for a row there to matter (with
+#:   one: the same IAE). The 100 ms row holds the overshoot of a 0.45 rad step
+#:   under the limit (without it: pitch_large IAE +4.6 %, travel_large 7 mrad
+#:   past the limit); the 400 ms row keeps the travel loop's pitch at the
+#:   limit in view (without it the primary IAE stays within 0.42 %, but
+#:   travel_large's elevation-rate IAE rises 21 %).
+#: * Soft elevation limit at the horizon's end (400 ms): 2 rows; the slacks
+#:   >= 0: 2 rows.
+#:
+#: Measured on every scenario of heli-compare (report_2019, the documented
+#: perturbed plant): primary IAE within 0.4 % of the present design's, the
+#: same limit excursions (tests/mpc/test_lean.py holds it to 2 %).
+LEAN = dict(blocks=(10, 40, 150), n_blocks=3, motor_at=(0, 1), pitch_at=(2, 3), e_at=(3,))
+
+
+def config_for(name: str, **changes) -> MpcConfig:
+    """The MPC design ``name`` (one of :data:`DESIGNS`) with ``changes`` to its fields."""
+    if name == "present":
+        return MpcConfig(**changes)
+    if name == "lean":
+        return MpcConfig.lean(**changes)
+    raise ConfigError(f"unknown MPC design {name!r}; choose one of {', '.join(DESIGNS)}")
+
+
+def options_config(name: str, p_max: float, block: int, n_blocks: int, **changes) -> MpcConfig:
+    """The MPC of ``--mpc-design`` with the blocking and limit options, checked.
+
+    The lean design has its own blocks: ``--block`` / ``--n-blocks`` other
+    than the defaults are refused with it.
+    """
+    if name == "present":
+        cfg = MpcConfig(p_max=p_max, block=block, n_blocks=n_blocks, **changes)
+    elif (block, n_blocks) != (MpcConfig.block, MpcConfig.n_blocks):
+        raise ConfigError("--block and --n-blocks set the present design's uniform blocks; "
+                          "--mpc-design lean has its own (mpc.design.LEAN)")
+    else:
+        cfg = config_for(name, p_max=p_max, **changes)
+    check_config(cfg)
+    return cfg
 
 
 #: Fixed solver settings: no rho adaptation (adaptive_rho off) so a run is
@@ -172,10 +301,32 @@ OSQP_SETTINGS = dict(
 
 
 @dataclass(frozen=True)
+class LiftedBlock:
+    """One block of the prediction (deviation form), over its own number of loop steps.
+
+    A (nc, nc), B (nc, 2): z_{k+1} = A z_k + B v_k; Qb (nc, nc), Sb (nc, 2),
+    Rb (2, 2): its stage cost z'Qb z + 2 z'Sb v + v'Rb v; Ae (nc + 1, nc + 1),
+    Be (nc + 1, 2): the same with the elevation deviation appended.
+    """
+
+    steps: int
+    A: np.ndarray
+    B: np.ndarray
+    Qb: np.ndarray
+    Sb: np.ndarray
+    Rb: np.ndarray
+    Ae: np.ndarray
+    Be: np.ndarray
+
+
+@dataclass(frozen=True)
 class Prediction:
-    """The lifted model of one block and its quadratic cost (deviation form).
+    """The lifted model of the blocks and its quadratic cost (deviation form).
 
     Shapes: nc core states z = [x; gamma], 2 inputs.
+    blocks (N,): :class:`LiftedBlock` of each block, in order (uniform
+    blocking: one object N times). A, B, Qb, Sb, Rb, Ae, Be: those of the
+    first block (every block's under uniform blocking):
     A (nc, nc), B (nc, 2): z_{k+1} = A z_k + B u_k over one block;
     Qb (nc, nc), Sb (nc, 2), Rb (2, 2): block stage cost z'Qb z + 2 z'Sb u + u'Rb u;
     P (nc, nc): terminal cost, K (2, nc): the LQR gain u = -K z the unconstrained
@@ -206,6 +357,7 @@ class Prediction:
     e_offset: float
     v_min: float
     v_max: float
+    blocks: tuple[LiftedBlock, ...] = ()
 
 
 def weights(cfg: MpcConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -243,6 +395,29 @@ def check_config(cfg: MpcConfig) -> None:
         raise ConfigError(f"du_max must be > 0 V/s or None, got {cfg.du_max}")
     if not cfg.dt > 0:
         raise ConfigError(f"dt must be > 0 s, got {cfg.dt}")
+    if cfg.blocks is not None:
+        if len(cfg.blocks) != cfg.n_blocks or any(
+                isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b < 1
+                for b in cfg.blocks):
+            raise ConfigError(f"blocks must be {cfg.n_blocks} (n_blocks) integers >= 1 loop "
+                              f"steps, got {cfg.blocks}")
+        if not cfg.prestabilize and len(set(cfg.blocks)) > 1:
+            raise ConfigError("non-uniform blocks need prestabilize = True: the terminal "
+                              "cost of plain blocking is the DARE of one block length")
+    n = cfg.n_blocks
+    for name, pts, lo, hi in (("pitch_at", cfg.pitch_at, 1, n), ("e_at", cfg.e_at, 1, n),
+                              ("motor_at", cfg.motor_at, 0, n - 1)):
+        if pts is not None and (list(pts) != sorted(set(pts))
+                                or not all(lo <= k <= hi for k in pts)):
+            raise ConfigError(f"{name} must be increasing block indices in {lo}..{hi}, "
+                              f"got {pts}")
+    if cfg.motor_at is not None and (not cfg.motor_at or cfg.motor_at[0] != 0):
+        raise ConfigError(f"motor_at must start with block 0 (the first move is always "
+                          f"clamped), got {cfg.motor_at}")
+    if cfg.pitch_at is not None and not cfg.pitch_at:
+        raise ConfigError("pitch_at must name at least one block (the soft pitch limit)")
+    if cfg.e_at is not None and not cfg.e_at and cfg.e_limits is not None:
+        raise ConfigError("e_at must name at least one block while e_limits are set")
 
 
 def _augmented(design: RigParams, mode: Mode):
@@ -312,14 +487,21 @@ def build(design: RigParams, cfg: MpcConfig) -> Prediction:
         else:
             P = K = None
         kx = K if cfg.prestabilize else np.zeros((2, nc))
-        A, B, qb, sb, rb = _lift(ad, bd, q, r, cfg.block, cfg.dt, kx)
+        lengths = cfg.block_lengths()
+        lifted = {}
+        for steps in dict.fromkeys(lengths):  # each distinct length once, in order
+            A, B, qb, sb, rb = _lift(ad, bd, q, r, steps, cfg.dt, kx)
+            Ae, Be, *_ = _lift(aed, bed, np.zeros_like(aed), r, steps, cfg.dt,
+                               np.hstack([kx, np.zeros((2, 1))]))
+            lifted[steps] = LiftedBlock(steps, A, B, qb, sb, rb, Ae, Be)
+        first = lifted[lengths[0]]
+        A, B, qb, sb, rb, Ae, Be = (first.A, first.B, first.Qb, first.Sb, first.Rb,
+                                    first.Ae, first.Be)
         if not cfg.prestabilize:
             P, K = lifted_lqr(A, B, qb, sb, rb)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ConfigError(f"MPC terminal cost: no stabilizing Riccati solution ({exc}); "
                           "check that every tracked state is weighted in Q") from exc
-    Ae, Be, *_ = _lift(aed, bed, np.zeros_like(aed), r, cfg.block, cfg.dt,
-                       np.hstack([kx, np.zeros((2, 1))]))
     nx = len(idx)
     # steady state (target calculation): A x + B u = 0, x_tracked = r
     m = np.zeros((nx + 2, nx + 2))
@@ -341,4 +523,5 @@ def build(design: RigParams, cfg: MpcConfig) -> Prediction:
         target=target, nx=nx, tracked=tuple(tracked),
         ref_channels=tuple(int(c) for _, c in MODE_TRACKED[cfg.mode]),
         e_dot_index=idx.index(State.E_DOT), p_index=idx.index(State.P),
-        Vs0=design.Vs0, e_offset=design.e_offset, v_min=design.v_min, v_max=design.v_max)
+        Vs0=design.Vs0, e_offset=design.e_offset, v_min=design.v_min, v_max=design.v_max,
+        blocks=tuple(lifted[n] for n in lengths))

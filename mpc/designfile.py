@@ -15,6 +15,8 @@ The design file (all tables optional; every key has the default shown)::
     Q = [100.0, 1.0, 40.0, 1.0, 100.0]
     R = [1.0, 1.0]
     [mpc]                       # mpc.design.MpcConfig
+    design = "present"          # or "lean" (mpc.design.LEAN: its own blocks, so
+                                # no horizon or block with it)
     horizon = 1.5               # s (sets n_blocks = horizon / (block dt))
     block = 25                  # loop steps of 2 ms per move block
     Q = [100.0, 1.0, 40.0, 1.0, 100.0]   # per second, on [x; gamma]
@@ -42,13 +44,13 @@ from hw.errors import ConfigError
 from hw.files import atomic_path
 from hw.sim import PLANT_DT
 from mpc import baseline
-from mpc.design import MpcConfig, build, weights
+from mpc.design import DESIGNS, MpcConfig, build, config_for, weights
 
 #: The variable that marks a ``.mat`` written here (and so safe to overwrite).
 MARK = "helilab_design"
 TABLES = ("pd", "lqr", "lqri", "mpc")
 _KEYS = {"pd": {"poles", "elevation_pole"}, "lqr": {"Q", "R"}, "lqri": {"Q", "R"},
-         "mpc": {"horizon", "block", "Q", "R", "p_max", "soft_weight"}}
+         "mpc": {"design", "horizon", "block", "Q", "R", "p_max", "soft_weight"}}
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,8 @@ class Design:
 
     pd_poles (2,) complex rad/s; elevation_pole rad/s; lqr_Q (3, 3), lqr_R (2, 2);
     lqri_Q (5, 5), lqri_R (2, 2); mpc: the :class:`MpcConfig` field changes
-    (``block``, ``n_blocks``, ``Q``, ``R``, ``p_max``, ``soft_weight``).
+    (``block``, ``n_blocks``, ``Q``, ``R``, ``p_max``, ``soft_weight``), and ``design``,
+    the name of the design they change (:data:`mpc.design.DESIGNS`).
     """
 
     params: str | None = None
@@ -72,8 +75,12 @@ class Design:
 
     def mpc_config(self, dt: float = PLANT_DT, **base) -> MpcConfig:
         """The MPC's configuration: ``base`` fields, then this design's changes."""
-        cfg = MpcConfig(dt=dt, **base)
         ch = dict(self.mpc)
+        name = ch.pop("design", "present")
+        if name != "present" and ({"horizon", "block"} & set(ch)):
+            raise ConfigError(f"{self.source}: [mpc] horizon and block set the present "
+                              f"design's uniform blocks; design {name!r} has its own")
+        cfg = config_for(name, dt=dt, **base)
         horizon = ch.pop("horizon", None)
         cfg = replace(cfg, **ch)
         if horizon is not None:
@@ -146,6 +153,11 @@ def from_mapping(d: dict, source: str = "<mapping>", base: Design | None = None)
         if "R" in tab:
             ch[f"{name}_R"] = matrix(tab["R"], 2, f"{source}: [{name}] R")
     m = dict(des.mpc)
+    if "design" in mp:
+        if mp["design"] not in DESIGNS:
+            raise ConfigError(f"{source}: [mpc] design must be one of {', '.join(DESIGNS)}, "
+                              f"got {mp['design']!r}")
+        m["design"] = mp["design"]
     for k in ("horizon", "p_max", "soft_weight"):
         if k in mp:
             m[k] = _positive(mp[k], f"{source}: [mpc] {k}")
@@ -230,6 +242,7 @@ def _gains(des: Design, rig: hparams.RigParams, dt: float) -> dict:
     out["mpc"] = {"A": pred.A, "B": pred.B, "Qb": pred.Qb, "Sb": pred.Sb, "Rb": pred.Rb,
                   "P": pred.P, "K": pred.K, "target": pred.target, "Q": q, "R": r,
                   "block": cfg.block, "n_blocks": cfg.n_blocks, "horizon_s": cfg.horizon,
+                  "blocks": np.array(cfg.block_lengths(), float),
                   "p_max": cfg.p_max, "soft_weight": cfg.soft_weight}
     return out
 
@@ -290,6 +303,8 @@ def add_arguments(ap) -> None:
                    help="LQR+I Q diagonal on [p, p_dot, e_dot, gamma, zeta] "
                         "(default 100,1,40,1,100)")
     g.add_argument("--lqri-r", type=_floats, metavar="R1,R2", help="LQR+I R diagonal (default 1,1)")
+    g.add_argument("--mpc-design", choices=DESIGNS,
+                   help="MPC design: present or lean (mpc.design.LEAN; default present)")
     g.add_argument("--mpc-horizon", type=float, metavar="S",
                    help=f"MPC prediction horizon, s (default {MpcConfig().horizon:g})")
     g.add_argument("--mpc-block", type=int, metavar="STEPS",
@@ -306,6 +321,7 @@ def from_args(args, design_spec: str | None) -> Design:
     pairs = (("pd", "poles", args.pd_poles), ("pd", "elevation_pole", args.elevation_pole),
              ("lqr", "Q", args.lqr_q), ("lqr", "R", args.lqr_r),
              ("lqri", "Q", args.lqri_q), ("lqri", "R", args.lqri_r),
+             ("mpc", "design", args.mpc_design),
              ("mpc", "horizon", args.mpc_horizon), ("mpc", "block", args.mpc_block),
              ("mpc", "Q", args.mpc_q), ("mpc", "R", args.mpc_r))
     for tab, key, val in pairs:

@@ -81,19 +81,21 @@ class CondensedQp:
                    pi_uprev=nc + 5, n_pi=nc + 7)
         n_pi = lay["n_pi"]
 
-        phi, gam = _condense(pred.A, pred.B, N)  # (N+1, nc, nc), (N+1, nc, 2N)
-        phie, game = _condense(pred.Ae, pred.Be, N)
+        blocks = pred.blocks
+        # (N+1, nc, nc), (N+1, nc, 2N); each block with its own length
+        phi, gam = _condense([b.A for b in blocks], [b.B for b in blocks])
+        phie, game = _condense([b.Ae for b in blocks], [b.Be for b in blocks])
 
-        # cost: sum_k z'Qb z + 2 z'Sb u + u'Rb u + z_N' P z_N  (eq. of the lifted LQR)
+        # cost: sum_k z'Qb_k z + 2 z'Sb_k u + u'Rb_k u + z_N' P z_N  (eq. of the lifted LQR)
         H = np.zeros((nu, nu))
         F = np.zeros((nu, nc))
         for k in range(N):
             ek = np.zeros((2, nu))
             ek[:, 2 * k:2 * k + 2] = np.eye(2)
-            g, f = gam[k], phi[k]
-            cross = g.T @ pred.Sb @ ek
-            H += g.T @ pred.Qb @ g + cross + cross.T + ek.T @ pred.Rb @ ek
-            F += g.T @ pred.Qb @ f + ek.T @ pred.Sb.T @ f
+            g, f, blk = gam[k], phi[k], blocks[k]
+            cross = g.T @ blk.Sb @ ek
+            H += g.T @ blk.Qb @ g + cross + cross.T + ek.T @ blk.Rb @ ek
+            F += g.T @ blk.Qb @ f + ek.T @ blk.Sb.T @ f
         H += gam[N].T @ pred.P @ gam[N]
         F += gam[N].T @ pred.P @ phi[N]
         self.H, self.F = 2 * H, 2 * F  # OSQP minimizes 1/2 x'Px + q'x
@@ -151,11 +153,11 @@ class CondensedQp:
         slack_e = -1
         if has_e:
             slack_e = nu + 1
-            tb = cfg.block * cfg.dt
+            t_end = cfg.block_times()  # end of block k: t_end[k], s
             for k in cfg.e_points():
                 cg, cf = game[k][nc], phie[k][nc, :nc]
                 g = np.zeros(n_pi)
-                g[:nc], g[pi_e0], g[lay["pi_edot"]] = -cf, -1.0, -k * tb
+                g[:nc], g[pi_e0], g[lay["pi_edot"]] = -cf, -1.0, -t_end[k]
                 row = np.zeros(n)
                 row[:nu], row[slack_e] = cg, sw
                 add(row, cfg.e_limits[0], INF, g, np.zeros(n_pi))
@@ -170,6 +172,7 @@ class CondensedQp:
             add(row, 0.0, INF)
         # optional input-rate limit: the first move over one loop step, then per block
         if cfg.du_max is not None:
+            lengths = cfg.block_lengths()
             for k in range(N):
                 for i in range(2):
                     g = np.zeros(n_pi)
@@ -178,9 +181,9 @@ class CondensedQp:
                         step = cfg.du_max * cfg.dt
                         g[lay["pi_uprev"] + i], g[lay["pi_uref"] + i] = 1.0, -1.0
                         g[:nc] = -Fu[i]
-                    else:
+                    else:  # from the start of block k - 1 to the start of block k
                         row = Eu[2 * k + i] - Eu[2 * (k - 1) + i]
-                        step = cfg.du_max * cfg.block * cfg.dt
+                        step = cfg.du_max * lengths[k - 1] * cfg.dt
                         g[:nc] = -(Fu[2 * k + i] - Fu[2 * (k - 1) + i])
                     add(row, -step, step, g, g.copy())
 
@@ -268,14 +271,17 @@ class CondensedQp:
         self.solver.warm_start(x=x, y=y)
 
 
-def _condense(a: np.ndarray, b: np.ndarray, n_blocks: int):
-    """Phi_k = A^k and Gamma_k (z_k = Phi_k z_0 + Gamma_k U), k = 0..N."""
-    nc = a.shape[0]
+def _condense(a: list[np.ndarray], b: list[np.ndarray]):
+    """Phi_k = A_{k-1} .. A_0 and Gamma_k (z_k = Phi_k z_0 + Gamma_k U), k = 0..N.
+
+    a[k] (nc, nc), b[k] (nc, 2): the lifted model of block k (N blocks).
+    """
+    n_blocks, nc = len(a), a[0].shape[0]
     phi = np.zeros((n_blocks + 1, nc, nc))
     gam = np.zeros((n_blocks + 1, nc, 2 * n_blocks))
     phi[0] = np.eye(nc)
     for k in range(1, n_blocks + 1):
-        phi[k] = a @ phi[k - 1]
-        gam[k] = a @ gam[k - 1]
-        gam[k][:, 2 * (k - 1):2 * k] = b
+        phi[k] = a[k - 1] @ phi[k - 1]
+        gam[k] = a[k - 1] @ gam[k - 1]
+        gam[k][:, 2 * (k - 1):2 * k] = b[k - 1]
     return phi, gam

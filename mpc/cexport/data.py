@@ -68,12 +68,12 @@ def mpc_tables(t: Tables, ctrl) -> None:
     t.scalars.update(ctrl_kind=CTRL_MPC, mode=int(cfg.mode), e_dot_index=pred.e_dot_index,
                      p_index=pred.p_index, pi_e0=lay.pi_e0, pi_edot=lay.pi_edot,
                      pi_pref=lay.pi_pref, pi_uref=lay.pi_uref, pi_uprev=lay.pi_uprev,
-                     p_max=cfg.p_max, e_min=e_lo, e_max=e_hi,
-                     tb=cfg.block * cfg.dt, mpc_dt=ctrl.dt)
+                     p_max=cfg.p_max, e_min=e_lo, e_max=e_hi, mpc_dt=ctrl.dt)
     t.ints.update(idx=list(ctrl._idx) + [0] * (5 - len(ctrl._idx)), trk=list(ctrl._trk),
                   ch=list(ctrl._ch))
     t.arrays.update(target=pred.target, K=pred.K, F=qp.F, Gl=qp.Gl, Gu=qp.Gu, l0=qp.l0,
-                    u0=qp.u0, q0=qp.q0, Eu=qp.Eu, Fu=qp.Fu, U_unc=qp.U_unc)
+                    u0=qp.u0, q0=qp.q0, Eu=qp.Eu, Fu=qp.Fu, U_unc=qp.U_unc,
+                    block_t=ctrl._t_blocks)  # the plan fallback's block starts (non-uniform)
     if qp.F.shape != (nu, lay.nc):
         raise ConfigError(f"QP linear-term map must be ({nu}, {lay.nc}), got {qp.F.shape}")
     kinds = _row_kinds(qp, cfg)
@@ -133,11 +133,11 @@ DIM_NAMES = ("HELI_LAW_NZ", "HELI_MPC_N", "HELI_MPC_M", "HELI_MPC_NC", "HELI_MPC
              "HELI_MPC_NB", "HELI_MPC_NPI", "HELI_MPC_N_SOFT", "HELI_MPC_N_SLACK",
              "HELI_MPC_HAS_E", "HELI_KF_G", "HELI_KF_HAS_TV")
 POINTERS = ("law_A", "law_B", "law_C", "law_D", "law_v0", "target", "K", "F", "Gl", "Gu",
-            "l0", "u0", "q0", "Eu", "Fu", "U_unc", "row_kind", "soft_rows", "slack_rows",
+            "l0", "u0", "q0", "Eu", "Fu", "U_unc", "block_t", "row_kind", "soft_rows", "slack_rows",
             "kf_A", "kf_B", "kf_C", "kf_Q", "kf_R", "kf_P0", "kf_gains", "kf_H", "kf_Hp")
 SCALARS = ("ctrl_kind", "est_kind", "dt", "Vs0", "v_min", "v_max", "e_offset", "rate_c",
            "rate_wc", "mode", "e_dot_index", "p_index", "pi_e0", "pi_edot", "pi_pref",
-           "pi_uref", "pi_uprev", "p_max", "e_min", "e_max", "tb", "mpc_dt", "kf_kind", "l_h")
+           "pi_uref", "pi_uprev", "p_max", "e_min", "e_max", "mpc_dt", "kf_kind", "l_h")
 
 
 def build_tables(design, ctrl, est=None) -> Tables:

@@ -200,7 +200,8 @@ def export(design: RigParams, spec: ExportSpec, out: Path, *, build_lib: bool = 
 
 def _mpc_dict(ctrl) -> dict:
     c = ctrl.cfg
-    return {"mode": c.mode.name, "block": c.block, "n_blocks": c.n_blocks, "p_max": c.p_max,
+    return {"mode": c.mode.name, "block": c.block, "n_blocks": c.n_blocks,
+            "blocks": list(c.block_lengths()), "p_max": c.p_max,
             "e_limits": list(c.e_limits) if c.e_limits is not None else None,
             "soft_weight": c.soft_weight, "prestabilize": c.prestabilize, "du_max": c.du_max}
 

@@ -413,15 +413,20 @@ static void plan_input(const heli_ctrl_t *ctx, int k, double du[2])
     }
 }
 
-/* Block of the stored plan that covers time t, or -1. */
+/* Block of the stored plan that covers time t, or -1 (MpcController._plan_block;
+ * the blocks may differ in length). */
 static int plan_block(const heli_ctrl_t *ctx, double t)
 {
     if (!ctx->have_plan)
         return -1;
-    double q = (t - ctx->plan_t + 1e-9) / ctx->d->tb;
-    if (!(q >= 0.0 && q < HELI_MPC_NB))
+    const double *bt = ctx->d->block_t;
+    double s = t - ctx->plan_t + 1e-9;
+    if (!(s >= 0.0 && s < bt[HELI_MPC_NB]))
         return -1;
-    return (int)floor(q);
+    int k = 0;
+    while (k + 1 < HELI_MPC_NB && s >= bt[k + 1])
+        k++;
+    return k;
 }
 
 /* MpcController._plan_or_hover */

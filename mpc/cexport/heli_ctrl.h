@@ -92,7 +92,7 @@ typedef struct {
     int idx[5], trk[2], ch[2];      /* idx: x_hat entry of each MPC state */
     int e_dot_index, p_index;
     int pi_e0, pi_edot, pi_pref, pi_uref, pi_uprev;
-    double p_max, e_min, e_max, tb, mpc_dt;
+    double p_max, e_min, e_max, mpc_dt;
     const double *target;              /* (NC + 2, 2) */
     const double *K;                   /* (2, NC) */
     const double *F;                   /* (NU, NC) */
@@ -101,6 +101,7 @@ typedef struct {
     const double *Eu;                  /* (NU, N) */
     const double *Fu;                  /* (NU, NC) */
     const double *U_unc;               /* (NU, NC) */
+    const double *block_t;             /* (NB + 1): block starts and the horizon's end, s */
     const int *row_kind;               /* (M): which tunable sets l0/u0 (see heli_ctrl.c) */
     const int *soft_rows;              /* (N_SOFT) */
     const int *slack_rows;             /* (N_SLACK) */

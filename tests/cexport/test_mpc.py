@@ -7,7 +7,7 @@ import pytest
 
 from hw.sim import NativePlant, run, run_loop
 from mpc.compare import controllers
-from mpc.design import OSQP_SETTINGS, MpcConfig
+from mpc.design import DESIGNS, OSQP_SETTINGS, MpcConfig, config_for
 from mpc.envelope import unshaped
 from tests.cexport.conftest import scenario_setup
 
@@ -41,10 +41,12 @@ def _assert_same(lp, lc, py, c):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("design", DESIGNS)
 @pytest.mark.parametrize("name", ("pitch_large", "pitch_erate_large", "travel_large"))
-def test_mpc_equals_python_over_60s(name, c_ctrl):
-    """Clamp, both soft limits, and the travel mode: the scenarios that drive limits."""
-    lp, lc, py, c = _both(name, 60.0, c_ctrl=c_ctrl)
+def test_mpc_equals_python_over_60s(name, design, c_ctrl):
+    """Clamp, both soft limits, and the travel mode: the scenarios that drive limits;
+    the present design and the lean one (non-uniform blocks)."""
+    lp, lc, py, c = _both(name, 60.0, config_for(design), c_ctrl=c_ctrl)
     _assert_same(lp, lc, py, c)
     v = np.column_stack([lc["Vf"], lc["Vb"]])
     assert v.max() <= 5.0 and v.min() >= -5.0  # report_2019's clamp
@@ -60,6 +62,10 @@ def test_fallback_chain_equals_python(max_iter, eps, blocks, source, c_ctrl):
                     osqp={**OSQP_SETTINGS, "max_iter": max_iter, "eps_abs": eps,
                           "eps_rel": eps})
     lp, lc, py, c = _both("pitch_large", 3.0, cfg, c_ctrl)
+    _assert_chain(lp, lc, py, c, source)
+
+
+def _assert_chain(lp, lc, py, c, source):
     _assert_same(lp, lc, py, c)
     src = py.stats().source
     assert np.sum(src == source) >= 3, np.bincount(src)
@@ -67,6 +73,43 @@ def test_fallback_chain_equals_python(max_iter, eps, blocks, source, c_ctrl):
     assert counts[0] == src.size
     np.testing.assert_array_equal(counts[1:5], np.bincount(src, minlength=4)[:4])
     assert counts[6 + 1] == np.sum(py.stats().cause == 1)  # MAX_ITER
+
+
+def test_lean_fallback_chain_equals_python(c_ctrl):
+    """The lean design's blocks differ in length (20, 80, 300 ms): the shifted plan
+    covers failed steps from the block their time falls in, in C as in Python. At
+    eps 1e-5 and 5 iterations one run of failed steps lasts past 100 ms (74 steps,
+    measured): it reaches the third block."""
+    cfg = MpcConfig.lean(osqp={**OSQP_SETTINGS, "max_iter": 5, "eps_abs": 1e-5,
+                               "eps_rel": 1e-5})
+    lp, lc, py, c = _both("pitch_large", 3.0, cfg, c_ctrl)
+    _assert_chain(lp, lc, py, c, 1)
+    solved = np.flatnonzero(py.stats().source == 0)
+    assert np.diff(solved).max() > 50  # > 100 ms on the plan: its third block
+
+
+def test_lean_plan_blocks_and_expiry_equal_python(c_ctrl):
+    """Bad samples after one solve: each step takes the plan's block its time falls
+    in, on both sides of every block start (20, 100 ms) and of the horizon's end
+    (400 ms, then hover), in C as in Python."""
+    from hw import params
+    from mpc.controller import MpcController
+
+    design = params.preset("report_2019")
+    cfg = MpcConfig.lean()
+    py = unshaped(MpcController(design, cfg))
+    c = c_ctrl(design, MpcController(design, cfg))
+    x = np.array([0.0, 0.0, -design.e_offset, 0.0, 0.0, 0.0])  # hover, true elevation 0
+    r = np.array([0.3, 0.0, 0.0, 0.0])
+    times = [0.0, 0.002, 0.018, 0.02, 0.022, 0.098, 0.1, 0.102, 0.398, 0.4, 0.402]
+    bad = np.full(6, np.nan)
+    u_py = np.array([py.step(t, x if t == 0 else bad, r) for t in times])
+    u_c = np.array([c.step(t, x if t == 0 else bad, r) for t in times])
+    np.testing.assert_allclose(u_c, u_py, rtol=0, atol=TOL_V)
+    np.testing.assert_array_equal(c.records()[:, 0], py.stats().source)
+    np.testing.assert_array_equal(py.stats().source, [0] + [1] * 8 + [3] * 2)  # QP, plan, hover
+    # the plan's three inputs, one per block, differ (Vf 1.93, 2.03, 2.42 V, measured)
+    assert len({tuple(np.round(u, 9)) for u in u_py[1:9]}) == 3
 
 
 def test_infeasible_qp_stays_inside_the_limits(c_ctrl):
