@@ -18,8 +18,13 @@ Usage::
 * The controller FMU: doStep calls per second through fmpy's low-level
   ``FMU2Slave`` (the LQR+I and the MPC).
 
+* The lean MPC design (``_bench_lean``): the same replay through the lean
+  C MPC and the present one on the same inputs, the binding, and the Python
+  lean MPC.
+
 Targets of the issue: C MPC step median <= 45 us, p99 <= 120 us, max <=
-500 us on the present QP; C Kalman step <= 2 us; the binding adds <= 10 us.
+500 us on the present QP; on the lean design median <= 10 us, p99 <= 30 us;
+C Kalman step <= 2 us; the binding adds <= 10 us.
 """
 
 from __future__ import annotations
@@ -187,12 +192,72 @@ def bench_fmu(design) -> None:
                   f"{'met' if rate >= 50000 else 'MISSED'}")
 
 
+def _bench_lean(design) -> dict:
+    """The lean MPC design (mpc.design.LEAN) in C, beside the present design on the same inputs.
+
+    The (t, x_hat, r) of bench_mpc's closed-loop run flown by the lean MPC are
+    replayed through the lean C MPC and the present one (heli_ctrl_replay,
+    clock_gettime per step), through the lean C via the ctypes binding, and
+    through the Python lean MPC without reference shaping (the law the C
+    implements; mpc.envelope.unshaped), whose commands the C must equal.
+    Targets of the issue: lean C step median <= 10 us, p99 <= 30 us; the
+    binding adds <= 10 us.
+    """
+    from mpc.envelope import unshaped
+
+    lean = MpcConfig.lean()
+    rows = record_mpc_inputs(design, lean)
+    n = rows.shape[0]
+    c = {}
+    for name, cfg in (("lean", lean), ("present", MpcConfig())):
+        ctrl = MpcController(design, cfg)
+        lay = ctrl.qp.layout
+        folder = cached_build(design, ctrl, None)
+        out = replay_c(folder, "control", rows, 5)
+        c[name] = dict(wall=out[:, 0] / 1e3, cpu=out[:, 1] / 1e3, u=out[:, 2:4],
+                       iters=out[:, 4], size=f"{lay.n} variables x {lay.m} rows", folder=folder)
+    py = unshaped(MpcController(design, lean))
+    u_py = np.array([py.step(r[0], r[1:7], r[7:]) for r in rows])
+    t_py = py.stats().solve_s * 1e6
+    ctrl = CController(c["lean"]["folder"])
+    ctrl.reset()
+    t_b = np.empty(n)
+    for k, r in enumerate(rows):
+        t0 = time.perf_counter()
+        ctrl.step(r[0], r[1:7], r[7:])
+        t_b[k] = time.perf_counter() - t0
+    ctrl.release()
+    t_b *= 1e6
+    w, p = c["lean"]["wall"], c["present"]["wall"]
+    med, p99, mx = np.median(w), np.percentile(w, 99), w.max()
+    added = np.median(t_b) - med
+    print(f"lean MPC ({lean.describe()}): {n} replayed steps of bench_mpc's run flown by "
+          f"the lean MPC")
+    print(f"  lean C step, wall ({c['lean']['size']})     {fmt(w)}; iterations mean "
+          f"{c['lean']['iters'].mean():.2f}, max {c['lean']['iters'].max():.0f}")
+    print(f"  lean C step, thread CPU                      {fmt(c['lean']['cpu'])}")
+    print(f"  present C step, wall ({c['present']['size']})  {fmt(p)}; iterations mean "
+          f"{c['present']['iters'].mean():.2f}")
+    print(f"  lean through the ctypes binding              {fmt(t_b)}")
+    print(f"  Python lean MPC step (same run)              {fmt(t_py)}")
+    print(f"  ratio present C / lean C (median): {np.median(p) / med:.1f}x; Python lean / "
+          f"lean C: {np.median(t_py) / med:.1f}x; binding adds {added:.1f} us (median)")
+    dev = np.abs(c["lean"]["u"] - u_py).max()
+    print(f"  largest command difference lean C vs Python lean: {dev:.2e} V (equal: 1e-6 V)")
+    print(f"  targets: median <= 10 us {'met' if med <= 10 else 'MISSED'}, p99 <= 30 us "
+          f"{'met' if p99 <= 30 else 'MISSED'}, binding <= +10 us "
+          f"{'met' if added <= 10 else 'MISSED'}, equal to 1e-6 V "
+          f"{'met' if dev <= 1e-6 else 'MISSED'}")
+    return {"median_us": med, "p99_us": p99, "max_us": mx, "binding_us": added, "dev_v": dev}
+
+
 def main() -> int:
     sys.path.insert(0, str(HERE.parent))
     design = params.preset("report_2019")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (wall-clock "
           "figures include the time other processes hold the CPU)")
     bench_mpc(design)
+    _bench_lean(design)
     bench_kalman(design)
     bench_fmu(design)
     return 0
