@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from mpc import cli as compare_cli
 from mpc import ctrlcli, simcli
 
@@ -66,3 +68,25 @@ def test_heli_compare_with_the_c_lqri(tmp_path):
                              "--out", str(tmp_path), "--quiet"]) == 0
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert "pitch_step" in json.dumps(data)
+
+
+@pytest.mark.slow
+def test_export_and_compare_the_lean_mpc(tmp_path, capsys):
+    """heli-ctrl export --mpc-design lean writes the 8 x 12 QP; heli-compare flies the
+    lean C MPC (and names the design in its metrics)."""
+    out = tmp_path / "lean"
+    assert ctrlcli.main(["export", "--controller", "mpc", "--mpc-design", "lean",
+                         "--out", str(out)]) == 0
+    assert "QP 8 variables x 12 rows" in capsys.readouterr().out
+    info = json.loads((out / "export.json").read_text())
+    assert info["mpc"]["blocks"] == [10, 40, 150]
+    assert (out / "libheli_ctrl.so").is_file()
+    assert ctrlcli.main(["export", "--controller", "mpc", "--mpc-design", "lean",
+                         "--block", "5", "--out", str(tmp_path / "no")]) == 2
+    assert "--mpc-design lean has its own" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
+    res = tmp_path / "cmp"
+    assert compare_cli.main(["--scenarios", "pitch_step", "--mpc-design", "lean",
+                             "--controller", "mpc-c", "--out", str(res), "--quiet"]) == 0
+    meta = json.loads((res / "metrics.json").read_text())
+    assert "lean: 3 blocks of 10, 40, 150 steps" in json.dumps(meta)

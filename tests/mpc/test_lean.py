@@ -91,6 +91,18 @@ def test_lean_by_name_in_the_design_file(tmp_path, report):
         designfile.load(f)
 
 
+def test_lean_by_name_on_the_heli_sim_command_line():
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    designfile.add_arguments(ap)
+    des = designfile.from_args(ap.parse_args(["--mpc-design", "lean", "--mpc-r", "2,2"]), None)
+    cfg = des.mpc_config()
+    assert cfg.blocks == LEAN["blocks"] and cfg.R[0, 0] == 2.0
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--mpc-design", "small"])
+
+
 def test_heli_compare_refuses_blocks_with_lean(tmp_path, capsys):
     rc = compare_cli.main(["--mpc-design", "lean", "--n-blocks", "5", "--out",
                            str(tmp_path / "out"), "--scenarios", "pitch_step"])
