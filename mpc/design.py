@@ -4,7 +4,8 @@ The prediction model is the report's linearization at hover (eq. 23a,
 :func:`hw.linear.linearize`), with inputs ``u = [Vs_tilde, Vd]``, augmented
 with the integral of the tracking error as in the LQR+I baseline (eq. 20):
 ``gamma' = C x - r_c``. It is discretized at the 500 Hz loop (ZOH, section
-5.1) and *lifted* to blocks of ``block`` loop steps (move blocking). By
+5.1) and *lifted* to blocks of ``block`` loop steps (move blocking), or of
+the lengths ``blocks`` (non-uniform, as the lean design :data:`LEAN`). By
 default the prediction is pre-stabilized: inside the prediction the input
 at each 2 ms step is ``u = v - K z`` with K the 2 ms LQR of the same
 weights, and the decision v is held over each block. The stage cost of a
