@@ -70,3 +70,18 @@ def test_mpc_native_fuzz_reaches_every_fallback(mpc_rate):
     # every link of the chain acted (the infeasible QPs of the lowered clamp run into the
     # iteration cap before OSQP certifies them: test_mpc.py has the deterministic case)
     assert min(c["qp"], c["plan"], c["lqr"], c["hover"], c["max_iter"]) > 0, c
+
+
+@pytest.fixture(scope="module")
+def mpc_lean(design, c_build):
+    """The lean MPC (blocks of 10, 40, 150 steps) with the rate limit behind the filter."""
+    est, _ = kalman_estimator(design, "gap", 0)
+    return c_build(design, MpcController(design, MpcConfig.lean(du_max=20.0)), est)
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
+def test_valgrind_lean_mpc(mpc_lean):
+    """The plan's block table of non-uniform blocks read on every fallback: no invalid
+    read, no leak; the lean QP is ~20x cheaper than the present, so 10x the steps."""
+    c = _fuzz(mpc_lean, 10000, 4, valgrind=True)
+    assert min(c["qp"], c["plan"], c["bad_input"]) > 0, c

@@ -45,6 +45,18 @@ def test_lean_qp_is_small_and_non_uniform(report):
     assert "3 blocks of 10, 40, 150 steps" in cfg.describe()
 
 
+def test_explicit_equal_blocks_are_the_uniform_qp(report):
+    """The non-uniform path (per-block lifting, cumulative block times) on 30 equal
+    blocks gives today's QP: the same matrices bit for bit, the elevation rows' time
+    terms to rounding (k * 0.05 s against 25 k * 2 ms)."""
+    a = MpcController(report, MpcConfig()).qp
+    b = MpcController(report, MpcConfig(blocks=(25,) * 30)).qp
+    for name in ("H", "F", "A", "Eu", "Fu", "U_unc", "l0", "u0"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+    np.testing.assert_allclose(b.Gl, a.Gl, rtol=0, atol=1e-15)  # times up to 1.5 s: a few ulp
+    np.testing.assert_allclose(b.Gu, a.Gu, rtol=0, atol=1e-15)
+
+
 @pytest.mark.parametrize("mode", [Mode.PITCH_ERATE, Mode.TRAVEL])
 def test_lean_unconstrained_optimum_is_the_lqr(report, rng, mode):
     """The DARE terminal cost: z_N' P z_N is the LQR's exact cost-to-go, so the
