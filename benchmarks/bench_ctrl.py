@@ -18,6 +18,9 @@ Usage::
 * The controller FMU: doStep calls per second through fmpy's low-level
   ``FMU2Slave`` (the LQR+I and the MPC), beside the Python controller's
   steps per second.
+* The lean MPC design (``bench_lean``): the replay of bench_mpc's run flown by
+  the lean MPC through the lean C MPC and the present one on the same
+  inputs, through the binding, and through the Python lean MPC.
 
 Each measurement is repeated (``--repeats``); every figure is the median of
 the repeats' figures, with their range [min, max] and, where there is one,
@@ -28,8 +31,9 @@ thread-CPU figures do not; ``preempted`` counts the steps whose wall time
 exceeds their CPU time by more than 20 us.
 
 Targets of the issue: C MPC step median <= 45 us, p99 <= 120 us, max <=
-500 us on the present QP; C Kalman step <= 2 us; the binding adds <= 10 us;
-the controller FMU >= 50,000 doStep/s.
+500 us on the present QP; on the lean design median <= 10 us, p99 <= 30 us;
+C Kalman step <= 2 us; the binding adds <= 10 us; the controller FMU >=
+50,000 doStep/s.
 """
 
 from __future__ import annotations
@@ -92,6 +96,12 @@ def replay_c(folder: Path, mode: str, rows: np.ndarray, width_out: int) -> np.nd
         np.ascontiguousarray(rows, float).tofile(src)
         subprocess.run([str(folder / "heli_ctrl_replay"), mode, str(src), str(dst)], check=True)
         return np.fromfile(dst).reshape(-1, width_out)
+
+
+def _put(per: dict[str, list[float]], prefix: str, stats: dict[str, float]) -> None:
+    """Append one repeat's ``stats`` to ``per`` under "prefix name"."""
+    for k, v in stats.items():
+        per.setdefault(f"{prefix} {k}", []).append(v)
 
 
 def step_stats(us: np.ndarray) -> dict[str, float]:
@@ -179,23 +189,19 @@ def bench_mpc(design, repeats: int) -> None:
     per: dict[str, list[float]] = {}
     dev, it_c, it_py = 0.0, None, None
 
-    def put(prefix, st):
-        for k, v in st.items():
-            per.setdefault(f"{prefix} {k}", []).append(v)
-
     for _ in range(repeats):
         out = replay_c(folder, "control", rows, 5)
         wall, cpu, u_c, it_c = out[:, 0] / 1e3, out[:, 1] / 1e3, out[:, 2:4], out[:, 4]
-        put("C wall", step_stats(wall))
-        put("C cpu", step_stats(cpu))
+        _put(per, "C wall", step_stats(wall))
+        _put(per, "C cpu", step_stats(cpu))
         per.setdefault("preempted", []).append(float(np.sum(wall - cpu > PREEMPTED_US)))
         u_b, t_b = binding_run(ctrl, rows)
-        put("binding", step_stats(t_b))
+        _put(per, "binding", step_stats(t_b))
         per.setdefault("binding adds", []).append(float(np.median(t_b) - np.median(wall)))
         u_py, st_py, t_osqp = python_mpc_run(design, cfg, rows)
         it_py = st_py.iters
-        put("Python", step_stats(st_py.solve_s * 1e6))
-        put("Python cpu", step_stats(st_py.cpu_s * 1e6))
+        _put(per, "Python", step_stats(st_py.solve_s * 1e6))
+        _put(per, "Python cpu", step_stats(st_py.cpu_s * 1e6))
         per.setdefault("OSQP solve_time", []).append(float(np.median(t_osqp)))
         dev = max(dev, np.abs(u_c - u_py).max(), np.abs(u_b - u_py).max())
     ctrl.release()
@@ -321,6 +327,58 @@ def bench_fmu(design, repeats: int) -> None:
             tab.print()
 
 
+def bench_lean(design, repeats: int) -> None:
+    """The lean MPC design (mpc.design.LEAN) in C, beside the present design on the same inputs.
+
+    The (t, x_hat, r) of bench_mpc's closed-loop run flown by the lean MPC are
+    replayed through the lean C MPC and the present one (heli_ctrl_replay,
+    clock_gettime per step), through the lean C via the ctypes binding, and
+    through the Python lean MPC (:func:`python_mpc_run`), whose commands the C
+    must equal. Targets of the issue: lean C step median <= 10 us, p99 <= 30 us;
+    the binding adds <= 10 us.
+    """
+    lean = MpcConfig.lean()
+    rows = record_mpc_inputs(design, lean)
+    folders, sizes = {}, {}
+    for name, cfg in (("lean", lean), ("present", MpcConfig())):
+        ctrl = MpcController(design, cfg)
+        sizes[name] = f"{ctrl.qp.layout.n} variables x {ctrl.qp.layout.m} rows"
+        folders[name] = cached_build(design, ctrl, None)
+    ctrl = CController(folders["lean"])
+    per: dict[str, list[float]] = {}
+    dev, it_c = 0.0, None
+    for _ in range(repeats):
+        out = replay_c(folders["lean"], "control", rows, 5)
+        wall, u_c, it_c = out[:, 0] / 1e3, out[:, 2:4], out[:, 4]
+        _put(per, "C wall", step_stats(wall))
+        _put(per, "C cpu", step_stats(out[:, 1] / 1e3))
+        _put(per, "present", step_stats(replay_c(folders["present"], "control", rows, 5)[:, 0]
+                                        / 1e3))
+        u_b, t_b = binding_run(ctrl, rows)
+        _put(per, "binding", step_stats(t_b))
+        per.setdefault("binding adds", []).append(float(np.median(t_b) - np.median(wall)))
+        u_py, st_py, _ = python_mpc_run(design, lean, rows)
+        _put(per, "Python", step_stats(st_py.solve_s * 1e6))
+        dev = max(dev, np.abs(u_c - u_py).max(), np.abs(u_b - u_py).max())
+    ctrl.release()
+    tab = Table(f"lean MPC ({lean.describe()}; {sizes['lean']}); {rows.shape[0]} replayed "
+                f"steps of bench_mpc's run flown by the lean MPC, {repeats} repeats; "
+                f"iterations mean {it_c.mean():.2f} max {it_c.max():.0f}")
+    for stat, target in (("median", "<= 10"), ("p99", "<= 30"), ("max", "")):
+        tab.add(f"lean C step {stat}, wall", per[f"C wall {stat}"], target,
+                per[f"Python {stat}"])
+    tab.add("lean C step median, thread CPU", per["C cpu median"], "<= 10")
+    tab.add(f"present C median ({sizes['present']})", per["present median"])
+    tab.add("through the binding, median", per["binding median"], "", per["Python median"])
+    tab.add("binding adds (median - C median)", per["binding adds"], "<= 10")
+    tab.add("Python lean MPC step median (peer)", per["Python median"])
+    tab.print()
+    print(f"  present C / lean C (medians on the same inputs): "
+          f"{np.median(per['present median']) / np.median(per['C wall median']):.1f}x")
+    print(f"  largest command difference lean C and binding vs Python lean: {dev:.2e} V "
+          "(the issue's equality bar: 1e-6 V)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="repeats of each measurement")
@@ -332,6 +390,7 @@ def main(argv=None) -> int:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (wall-clock "
           "figures include the time other processes hold the CPU)")
     bench_mpc(design, args.repeats)
+    bench_lean(design, args.repeats)
     bench_kalman(args.repeats)
     bench_fmu(design, args.repeats)
     return 0
