@@ -30,6 +30,9 @@ import numpy as np
 #: a few loop periods of dropped packets ride through on it; a longer outage is
 #: flown open loop at the hover voltages.
 HOLD_S = 0.1
+#: Slack of the hold-time comparison, s: a time built as k dt may land a
+#: rounding error beyond a whole number of periods.
+HOLD_TOL = 1e-12
 
 
 def sample_ok(x_hat: np.ndarray, r: np.ndarray) -> bool:
@@ -81,6 +84,6 @@ class OutputHold:
     def bad(self, t: float) -> np.ndarray:
         """The output for a bad sample at time t (s): the last good one while it
         is at most ``hold_s`` old, else the hover voltages."""
-        if t - self._t <= self.hold_s + 1e-12:
+        if t - self._t <= self.hold_s + HOLD_TOL:
             return self._u.copy()
         return self.hover.copy()

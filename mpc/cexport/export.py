@@ -36,7 +36,8 @@ from mpc.cexport import data
 CONTROLLERS = ("mpc", "lqri", "lqr")
 ESTIMATORS = ("none", "kalman")
 KALMAN_GAINS = ("gap", "periodic", "time-varying")
-RUNTIME = ("heli_ctrl.h", "heli_ctrl.c", "heli_kalman.h", "heli_kalman.c")
+RUNTIME = ("heli_ctrl.h", "heli_ctrl.c", "heli_kalman.h", "heli_kalman.c", "heli_shape.h",
+           "heli_shape.c")
 #: Programs of the tree: the C-side timing replay and the fuzz driver.
 TOOLS = ("heli_ctrl_replay.c", "heli_ctrl_fuzz.c")
 LIB = "libheli_ctrl.so"
@@ -110,7 +111,7 @@ def makefile(has_mpc: bool) -> str:
 #   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O2 -std=c99 -ffp-contract=off"  cross build
 CC ?= gcc
 CFLAGS ?= {CFLAGS}
-{osqp}SRC = heli_ctrl.c heli_kalman.c heli_ctrl_data.c $(OSQP_SRC)
+{osqp}SRC = heli_ctrl.c heli_kalman.c heli_shape.c heli_ctrl_data.c $(OSQP_SRC)
 OBJ = $(SRC:.c=.o)
 
 all: libheli_ctrl.a {LIB}
@@ -170,7 +171,7 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
 
 _OURS = {*RUNTIME, *TOOLS, "heli_ctrl_replay", "heli_ctrl_fuzz", "heli_ctrl_dims.h",
          "heli_ctrl_data.c", "osqp", "Makefile", "export.json", LIB, "libheli_ctrl.a",
-         "heli_ctrl.o", "heli_kalman.o", "heli_ctrl_data.o"}
+         "heli_ctrl.o", "heli_kalman.o", "heli_shape.o", "heli_ctrl_data.o"}
 
 
 def build(out: Path, target: str = LIB) -> Path:

@@ -59,7 +59,7 @@ TUNABLES = ([(30, "p_max", "rad", "soft pitch limit (MPC)"),
 def _guid(tree: Path) -> str:
     h = hashlib.sha256()
     for name in ("heli_ctrl_data.c", "heli_ctrl_dims.h", "heli_ctrl.c", "heli_ctrl.h",
-                 "heli_kalman.c"):
+                 "heli_kalman.c", "heli_shape.c", "heli_shape.h"):
         h.update((tree / name).read_bytes())
     h.update(resources.files("mpc.cexport").joinpath(WRAPPER).read_bytes())
     return "{" + str(uuid.UUID(h.hexdigest()[:32])) + "}"

@@ -6,6 +6,7 @@
  */
 #include "heli_ctrl.h"
 #include "heli_kalman.h"
+#include "heli_shape.h"
 
 #include <math.h>
 #include <string.h>
@@ -208,6 +209,7 @@ void heli_ctrl_reset(heli_ctrl_t *ctx)
     if (d->kf_P0)
         memcpy(ctx->kP, d->kf_P0, sizeof(ctx->kP));
     ctx->kcount = 0;
+    heli_hold_reset(&ctx->hold);
     ctx->steps = 0;
     memset(ctx->by_source, 0, sizeof(ctx->by_source));
     memset(ctx->by_cause, 0, sizeof(ctx->by_cause));
@@ -227,22 +229,35 @@ void heli_ctrl_counters(const heli_ctrl_t *ctx, long out[13])
 
 /* ---- the controller's entrance -------------------------------------------------- */
 
-/* Reference shaping at the controller's entrance: what the reference may ask
- * for. Mirrors the Python controllers: the MPC in pitch/elevation-rate mode
- * aims at the soft pitch limit when asked beyond it (reference governor of
- * mpc.controller.MpcController._deviation); the linear laws take the
- * reference as it is. Returns 1 when the reference was changed. */
-static int shape_reference(const heli_ctrl_t *ctx, const double r_in[4], double r_out[4])
+/* The reference at the controller's entrance, for a good sample: shaped to
+ * the design's envelope (mpc.envelope.shape_reference, every controller),
+ * then, for the MPC in pitch/elevation-rate mode, the pitch held to its soft
+ * limit (the reference governor of mpc.controller.MpcController._deviation).
+ * Returns the HELI_SHAPED_* bits of the channels changed. */
+static int shape_reference(const heli_ctrl_t *ctx, const double x_hat[6], const double r_in[4],
+                           double r_out[4])
 {
-    int changed = 0;
-    memcpy(r_out, r_in, 4 * sizeof(double));
+    int changed = heli_shape_reference(r_in, x_hat, ctx->d->shape.env, r_out);
     if (ctx->d->ctrl_kind == HELI_CTRL_MPC && ctx->d->mode == 0) {
         double pm = ctx->par[HELI_PARAM_P_MAX];
-        double p = clampd(r_in[0], -pm, pm);
-        changed = p != r_in[0];
-        r_out[0] = p;
+        double p = clampd(r_out[HELI_REF_P], -pm, pm);
+        if (p != r_in[HELI_REF_P])
+            changed |= HELI_SHAPED_P;
+        r_out[HELI_REF_P] = p;
     }
     return changed;
+}
+
+/* The guard at the exit of a linear law (mpc.guard.OutputHold.bad): the last
+ * good command while it is recent, else hover; flagged in the status. */
+static void guard_hold(heli_ctrl_t *ctx, double t, int cause, double u[2], heli_status_t *st)
+{
+    double hv[2];
+    hover(ctx, hv);
+    int held = heli_hold_bad(&ctx->hold, &ctx->d->shape, t, hv, ctx->par[HELI_PARAM_V_MIN],
+                             ctx->par[HELI_PARAM_V_MAX], u);
+    set_status(st, held ? HELI_SRC_PLAN : HELI_SRC_HOVER, cause, 0, 0);
+    st->held |= HELI_HELD_GUARD;
 }
 
 /* Bad-measurement hold at the estimator's entrance: a non-finite encoder
@@ -337,14 +352,14 @@ static void to_motors_vsvd(const heli_ctrl_t *ctx, double vs, double vd, double 
 }
 
 #if HELI_MPC_N == 0
-/* mpc.baseline._LinearController.step: v = D w + v0 + C z, z+ = A z + B w. */
-static void linear_control(heli_ctrl_t *ctx, const double w[NW], int bad, double u[2],
+/* mpc.baseline._LinearController.step: v = D w + v0 + C z, z+ = A z + B w;
+ * on a bad sample the law (and its integrator) is skipped, the guard answers. */
+static void linear_control(heli_ctrl_t *ctx, double t, const double w[NW], int bad, double u[2],
                            heli_status_t *st)
 {
     const heli_ctrl_data_t *d = ctx->d;
-    if (bad) { /* the Python loop replaces the law's NaN command by the hover input */
-        hover(ctx, u);
-        set_status(st, HELI_SRC_HOVER, HELI_CAUSE_BAD_INPUT, 0, 0);
+    if (bad) {
+        guard_hold(ctx, t, HELI_CAUSE_BAD_INPUT, u, st);
         return;
     }
     double v[2];
@@ -374,9 +389,8 @@ static void linear_control(heli_ctrl_t *ctx, const double w[NW], int bad, double
         memcpy(ctx->z, zn, sizeof(zn));
 #endif
     to_motors_vsvd(ctx, v[0], v[1], u);
-    if (!finite_n(u, 2)) {
-        hover(ctx, u);
-        set_status(st, HELI_SRC_HOVER, HELI_CAUSE_NONFINITE, 0, 0);
+    if (!heli_hold_good(&ctx->hold, t, u)) { /* OutputHold.good: an overflow is bad */
+        guard_hold(ctx, t, HELI_CAUSE_NONFINITE, u, st);
         return;
     }
     set_status(st, HELI_SRC_LAW, HELI_CAUSE_NONE, 0, 0);
@@ -439,14 +453,16 @@ static int plan_or_hover(heli_ctrl_t *ctx, double t, double u[2])
 }
 
 /* mpc.controller.MpcController._step, with the QP of mpc.qp.CondensedQp. */
+/* shaped: the HELI_SHAPED_* bits of the entrance. */
 static void mpc_control(heli_ctrl_t *ctx, double t, const double xh[6], const double r[4],
-                        int bad, double u[2], heli_status_t *st)
+                        int bad, int shaped, double u[2], heli_status_t *st)
 {
     const heli_ctrl_data_t *d = ctx->d;
     OSQPSolver *solver = &SOLVER;
     if (bad || !finite_n(xh, 6) || !finite_n(r, 4)) {
         int src = plan_or_hover(ctx, t, u);
         set_status(st, src, HELI_CAUSE_BAD_INPUT, 0, 0);
+        st->held |= HELI_HELD_GUARD;
         return;
     }
     /* _deviation: target for the tracked references, dz_0 = [x - x_ref; gamma] */
@@ -560,8 +576,13 @@ static void mpc_control(heli_ctrl_t *ctx, double t, const double xh[6], const do
         frozen = s > 1e-4; /* some |multiplier| above ~1e-2 */
     }
     if (!frozen) {
-        double g0 = ctx->gamma[0] + d->mpc_dt * (xh[d->idx[d->trk[0]]] - r_t[0]);
-        double g1 = ctx->gamma[1] + d->mpc_dt * (xh[d->idx[d->trk[1]]] - r_t[1]);
+        /* the travel carrot keeps the travel error at its bound on the way: not
+         * integrated (MpcController._step, the carrot mask) */
+        int carrot = (shaped & HELI_SHAPED_LAMBDA) != 0;
+        double g0 = ctx->gamma[0] + (carrot && d->ch[0] == HELI_REF_LAMBDA ? 0.0
+                                     : d->mpc_dt * (xh[d->idx[d->trk[0]]] - r_t[0]));
+        double g1 = ctx->gamma[1] + (carrot && d->ch[1] == HELI_REF_LAMBDA ? 0.0
+                                     : d->mpc_dt * (xh[d->idx[d->trk[1]]] - r_t[1]));
         ctx->gamma[0] = g0;
         ctx->gamma[1] = g1;
     }
@@ -584,25 +605,21 @@ static int control(heli_ctrl_t *ctx, double t, const double x_hat[6], const doub
         set_status(st, HELI_SRC_HOVER, HELI_CAUSE_NOT_INIT, 0, 0);
         return -1;
     }
-    double r[4];
-    if (reference != NULL) {
-        st->ref_shaped = shape_reference(ctx, reference, r);
-    } else {
-        r[0] = r[1] = r[2] = r[3] = NAN;
-    }
-    bad = bad || x_hat == NULL || reference == NULL;
+    /* the entrance: a bad sample skips the law (mpc.guard.sample_ok), a good one
+     * has its reference shaped */
+    bad = bad || !heli_sample_ok(x_hat, reference);
     double w[NW];
-    for (int i = 0; i < 6; i++)
-        w[i] = x_hat ? x_hat[i] : NAN;
-    memcpy(w + 6, r, sizeof(r));
-    if (!finite_n(w, NW))
-        bad = 1;
+    for (int i = 0; i < NW; i++)
+        w[i] = NAN;
+    if (!bad) {
+        memcpy(w, x_hat, 6 * sizeof(double));
+        st->ref_shaped = shape_reference(ctx, x_hat, reference, w + 6);
+    }
 #if HELI_MPC_N > 0
     if (ctx->d->ctrl_kind == HELI_CTRL_MPC)
-        mpc_control(ctx, t, w, r, bad, u_out, st);
+        mpc_control(ctx, t, w, w + 6, bad, st->ref_shaped, u_out, st);
 #else
-    (void)t;
-    linear_control(ctx, w, bad, u_out, st);
+    linear_control(ctx, t, w, bad, u_out, st);
 #endif
     ctx->u_last[0] = u_out[0];
     ctx->u_last[1] = u_out[1];
@@ -613,6 +630,8 @@ static int control(heli_ctrl_t *ctx, double t, const double x_hat[6], const doub
 int heli_ctrl_control(heli_ctrl_t *ctx, double t, const double x_hat[6],
                       const double reference[4], double u_out[2], heli_status_t *status)
 {
+    if (status) /* no estimator ran: nothing of a previous step carries over */
+        memset(status, 0, sizeof(*status));
     return control(ctx, t, x_hat, reference, 0, u_out, status);
 }
 

@@ -19,6 +19,12 @@
  *   x_hat     [p, p_dot, e, e_dot, lambda, lambda_dot]  (encoder elevation)
  *   u_out     [Vf, Vb], always finite and inside [v_min, v_max]
  *
+ * Entrance and exit (heli_shape.h, as the Python controllers): a sample whose
+ * estimate or reference is not finite skips the law; the reference of a good
+ * sample is shaped to the design's envelope (mpc.envelope); the command is
+ * clamped per motor, and through bad samples the linear laws hold their last
+ * good command HOLD_S, then hover (mpc.guard), the MPC its plan, then hover.
+ *
  * Real-time use: call heli_ctrl_step once per period (dt of the data),
  * nothing in it blocks, allocates or raises; its cost is bounded by the
  * QP's iteration cap.
@@ -29,6 +35,7 @@
 #include <stddef.h>
 
 #include "heli_ctrl_dims.h"
+#include "heli_shape.h"
 
 #ifdef __cplusplus
 extern "C" {
@@ -37,7 +44,8 @@ extern "C" {
 /* Which law produced a step's command (mirrors mpc.controller.Source). */
 enum {
     HELI_SRC_QP = 0,     /* the MPC's own QP solution */
-    HELI_SRC_PLAN = 1,   /* the previous plan, shifted to the current time */
+    HELI_SRC_PLAN = 1,   /* the previous plan, shifted to the current time; for the
+                            linear laws the last good command, held (mpc.guard) */
     HELI_SRC_LQR = 2,    /* the MPC's LQR fallback u = u_ref - K dz */
     HELI_SRC_HOVER = 3,  /* the design's hover voltages */
     HELI_SRC_LAW = 4     /* the linear law (LQR / LQR+I controllers) */
@@ -70,14 +78,31 @@ enum {
     HELI_N_PARAMS = 11
 };
 
+/* Bits of heli_status_t.held. */
+enum {
+    HELI_HELD_ENCODERS = 7,  /* bits 0..2: a non-finite encoder angle, its last value kept */
+    HELI_HELD_IMU = 8,       /* an infinite IMU entry (dropped: NaN means "no sample") */
+    HELI_HELD_GUARD = 16     /* the law was skipped (bad sample or non-finite command):
+                                the command is the guard's, source says which */
+};
+
+/* Bits of heli_status_t.ref_shaped: reference channel i (HELI_REF_* of
+ * heli_ctrl_dims.h, the reference's order) was changed at the entrance. */
+enum {
+    HELI_SHAPED_P = 1 << HELI_REF_P,  /* also: beyond the MPC's soft pitch limit */
+    HELI_SHAPED_E_DOT = 1 << HELI_REF_E_DOT,
+    HELI_SHAPED_LAMBDA = 1 << HELI_REF_LAMBDA,
+    HELI_SHAPED_E = 1 << HELI_REF_E
+};
+
 typedef struct {
     int source;       /* HELI_SRC_* */
     int cause;        /* HELI_CAUSE_* */
     int iterations;   /* OSQP iterations of this step (0 without a QP) */
     int qp_status;    /* OSQP status value (0 without a QP) */
     int corrected;    /* the Kalman filter used an IMU sample this step */
-    int held;         /* bad measurements held this step (bit 0..2 encoders, bit 3 IMU) */
-    int ref_shaped;   /* the reference was changed at the controller's entrance */
+    int held;         /* HELI_HELD_* bits: bad measurements held, the guard acted */
+    int ref_shaped;   /* HELI_SHAPED_* bits: the reference channels shaped this step */
 } heli_status_t;
 
 /* The exported design: every array row-major, sizes from heli_ctrl_dims.h. */
@@ -112,6 +137,8 @@ typedef struct {
     const double *kf_Hp;               /* (6, 13): [A, B, 0] */
     double bias[6];
     double l_h;
+    /* the controller's entrance and exit (heli_shape.h) */
+    heli_shape_data_t shape;
 } heli_ctrl_data_t;
 
 extern const heli_ctrl_data_t heli_ctrl_data;
@@ -142,6 +169,8 @@ typedef struct {
     long kcount;
     /* counters since the last reset */
     long steps, by_source[5], by_cause[HELI_N_CAUSES];
+    /* the linear laws' bad-sample guard */
+    heli_hold_t hold;
 } heli_ctrl_t;
 
 /* Number of bytes of heli_ctrl_t (for bindings that allocate it). */
@@ -152,7 +181,7 @@ size_t heli_ctrl_sizeof(void);
  * context holds the one solver workspace of the build. */
 int heli_ctrl_init(heli_ctrl_t *ctx, const heli_ctrl_data_t *data);
 
-/* Back to the state after init: filters, integrators, plan, counters. */
+/* Back to the state after init: filters, integrators, plan, guard, counters. */
 void heli_ctrl_reset(heli_ctrl_t *ctx);
 
 /* Give the solver workspace back (MPC builds); ctx is then uninitialised. */

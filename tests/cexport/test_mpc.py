@@ -1,14 +1,16 @@
-"""The exported MPC (OSQP's generated solver inside) equals the Python MPC."""
+"""The exported MPC (OSQP's generated solver inside) equals the Python MPC: the whole
+controller (reference shaped to the envelope), and the law alone."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hw.sim import NativePlant, run, run_loop
-from mpc.compare import controllers
+from hw.sim import run
+from mpc.compare import _estimators, controllers
 from mpc.design import OSQP_SETTINGS, MpcConfig
 from mpc.envelope import unshaped
+from mpc.scenarios import SCENARIOS
 from tests.cexport.conftest import scenario_setup
 
 #: Same QP data (the generated workspace is the Python one's), same OSQP code,
@@ -18,16 +20,16 @@ from tests.cexport.conftest import scenario_setup
 TOL_V = 1e-6
 
 
-def _both(name, duration, cfg=None, c_ctrl=None):
-    """(Python log, C log, Python MPC, C MPC) of one scenario of heli-compare."""
+def _both(name, duration, cfg=None, c_ctrl=None, law_alone=False):
+    """(Python log, C log, Python MPC, C MPC) of one scenario of heli-compare (behind
+    its estimator); ``law_alone``: both without the reference shaping."""
     sc, plant, design, rc = scenario_setup(name, duration)
-    # the C MPC does not shape references to the envelope yet (mpc.envelope): it equals
-    # the Python MPC without that shaping
-    py = unshaped(controllers(sc, design, cfg)[0])
-    fresh, _ = controllers(sc, design, cfg)  # exported before any solve
+    bare = unshaped if law_alone else (lambda ctrl: ctrl)
+    py = bare(controllers(sc, design, cfg)[0])
+    fresh = bare(controllers(sc, design, cfg)[0])  # exported before any solve
     c = c_ctrl(design, fresh)
-    lp = run(plant, py, rc)
-    lc = run_loop(NativePlant(plant), plant, c, rc)
+    lp = run(plant, py, rc, *_estimators(sc.estimator, design, sc.seed))
+    lc = run(plant, c, rc, *_estimators(sc.estimator, design, sc.seed))
     return lp, lc, py, c
 
 
@@ -41,13 +43,22 @@ def _assert_same(lp, lc, py, c):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ("pitch_large", "pitch_erate_large", "travel_large"))
+@pytest.mark.parametrize("name", list(SCENARIOS))
 def test_mpc_equals_python_over_60s(name, c_ctrl):
-    """Clamp, both soft limits, and the travel mode: the scenarios that drive limits."""
+    """Every scenario of heli-compare: clamp, both soft limits, the travel mode, the
+    mismatched plants, the Kalman filter in the loop."""
     lp, lc, py, c = _both(name, 60.0, c_ctrl=c_ctrl)
     _assert_same(lp, lc, py, c)
     v = np.column_stack([lc["Vf"], lc["Vb"]])
     assert v.max() <= 5.0 and v.min() >= -5.0  # report_2019's clamp
+
+
+@pytest.mark.slow
+def test_the_law_alone_equals_python_unshaped(c_ctrl):
+    """Exported without shaping (mpc.envelope.unshaped: the open envelope), the C MPC
+    is the Python MPC without it; the pitch governor at the soft limit stays."""
+    lp, lc, py, c = _both("pitch_erate_large", 10.0, c_ctrl=c_ctrl, law_alone=True)
+    _assert_same(lp, lc, py, c)
 
 
 @pytest.mark.parametrize("max_iter, eps, blocks, source",
