@@ -8,7 +8,7 @@ order) by :func:`shape_reference` of it, with the :class:`Envelope` of its
 design parameters. The shaping is stateless plain arithmetic (min, max, +, *)
 on r and the measured elevation and travel, the same in Python, in the
 compiled loop of :mod:`hw.sim` (the same function on CasADi symbols) and in
-any C port.
+the exported C controllers (``mpc/cexport/heli_shape.c``).
 
 The envelope (:func:`envelope_of`):
 
@@ -190,9 +190,9 @@ def unshaped(ctrl):
 
     This is the controller a lab group's Simulink model ran (the rig's
     amplifier clamps each motor after the logged command), the one a replay
-    of their logs must fly (:mod:`mpc.replay`), and the one the exported C
-    controllers implement today (:mod:`mpc.cexport`, which does not shape
-    references yet). Works on the baseline laws (PD, LQR, LQR+I), the MPC and
+    of their logs must fly (:mod:`mpc.replay`); exported to C
+    (:mod:`mpc.cexport`) it gives the open envelope, the C law alone (the C
+    still clamps). Works on the baseline laws (PD, LQR, LQR+I), the MPC and
     the travel controllers; returns ``ctrl``, changed in place. Bad samples are
     still held (:mod:`mpc.guard`).
     """

@@ -8,6 +8,7 @@
  *   Real    10-13  inputs   p_ref, e_dot_ref, lambda_ref, e_ref
  *   Real    20-21  outputs  Vf, Vb (V)
  *   Integer 0-2    outputs  source, cause, iterations of the last controller step
+ *   Integer 3-4    outputs  held, ref_shaped of that step (HELI_HELD_*, HELI_SHAPED_* bits)
  *   Real    30-40  tunable  p_max, e_min, e_max, v_min, v_max, IMU bias (6)
  *   Real    50     constant dt, the controller period (s)
  *
@@ -214,6 +215,10 @@ fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], siz
             v[i] = c->st.cause;
         else if (vr[i] == 2)
             v[i] = c->st.iterations;
+        else if (vr[i] == 3)
+            v[i] = c->st.held;
+        else if (vr[i] == 4)
+            v[i] = c->st.ref_shaped;
         else
             return fmi2Error;
     }

@@ -46,7 +46,11 @@ INT_OUTPUTS = [(0, "source", "which law gave the command: 0 QP, 1 plan, 2 LQR fa
                              "3 hover, 4 linear law"),
                (1, "cause", "why not the QP: 0 none, 1 iteration cap, 2 solver status, "
                             "3 non-finite, 5 bad input, 6 not initialised"),
-               (2, "iterations", "OSQP iterations of the last step")]
+               (2, "iterations", "OSQP iterations of the last step"),
+               (3, "held", "bits: 1, 2, 4 encoder p, e, lambda held; 8 an IMU entry "
+                           "dropped; 16 the law skipped, the guard's command"),
+               (4, "ref_shaped", "bits: the reference channel shaped to the envelope: "
+                                 "1 p, 2 e_dot, 4 lambda, 8 e")]
 TUNABLES = ([(30, "p_max", "rad", "soft pitch limit (MPC)"),
              (31, "e_min", "rad", "soft elevation limit, low (MPC, true elevation)"),
              (32, "e_max", "rad", "soft elevation limit, high (MPC, true elevation)"),
@@ -218,6 +222,10 @@ class FmuController:
     def status(self) -> list[int]:
         """[source, cause, iterations] of the last step."""
         return list(self.fmu.getInteger([0, 1, 2]))
+
+    def flags(self) -> list[int]:
+        """[held, ref_shaped] bits of the last step (heli_ctrl.h)."""
+        return list(self.fmu.getInteger([3, 4]))
 
     def close(self) -> None:
         self.fmu.terminate()

@@ -452,8 +452,8 @@ static int plan_or_hover(heli_ctrl_t *ctx, double t, double u[2])
     return HELI_SRC_HOVER;
 }
 
-/* mpc.controller.MpcController._step, with the QP of mpc.qp.CondensedQp. */
-/* shaped: the HELI_SHAPED_* bits of the entrance. */
+/* mpc.controller.MpcController._step, with the QP of mpc.qp.CondensedQp;
+ * shaped: the HELI_SHAPED_* bits of the entrance (the travel carrot). */
 static void mpc_control(heli_ctrl_t *ctx, double t, const double xh[6], const double r[4],
                         int bad, int shaped, double u[2], heli_status_t *st)
 {

@@ -44,18 +44,74 @@ def test_fmu_is_valid_and_carries_its_sources(loop_fmus):
         assert f in names
 
 
-@pytest.mark.slow
-def test_plant_and_controller_fmus_in_fmpy_equal_python(loop_fmus):
-    (sc, plant, design, rc), py, plant_fmu, ctrl_fmu = loop_fmus
-    lp = run(plant, py, rc)
-    ctrl = FmuController(ctrl_fmu)
+def _fly_and_compare(plant_fmu, ctrl, rc, plant, lp):
+    """The two FMUs co-simulated through fmpy; their commands equal the Python loop's."""
     try:
         lf = fmuplant.run(plant_fmu, ctrl, rc, params=plant)
     finally:
         ctrl.close()
     np.testing.assert_allclose(np.column_stack([lf["Vf"], lf["Vb"]]),
                                np.column_stack([lp["Vf"], lp["Vb"]]), rtol=0, atol=TOL_V)
+    return lf
+
+
+@pytest.mark.slow
+def test_plant_and_controller_fmus_in_fmpy_equal_python(loop_fmus):
+    (sc, plant, design, rc), py, plant_fmu, ctrl_fmu = loop_fmus
+    lp = run(plant, py, rc)
+    lf = _fly_and_compare(plant_fmu, FmuController(ctrl_fmu), rc, plant, lp)
     np.testing.assert_allclose(lf["x_p"], lp["x_p"], rtol=0, atol=TOL_V)
+
+
+@pytest.fixture(scope="module")
+def lqri_fmu(c_build, tmp_path_factory):
+    sc, plant, design, rc = scenario_setup("pitch_erate_large", 1.0)
+    out = tmp_path_factory.mktemp("lqri-fmu")
+    return export_ctrl_fmu(c_build(design, baseline.LQRI(design)), out / "lqri.fmu")
+
+
+@pytest.mark.slow
+def test_lqri_fmu_shapes_as_the_python_loop(loop_fmus, lqri_fmu):
+    """pitch_erate_large drives the elevation rate into its bound near the upper
+    elevation bound: the shaped Python LQR+I, and the FMUs, both shape there."""
+    (_, plant, _, _), _, plant_fmu, _ = loop_fmus
+    sc, plant_e, design, rc = scenario_setup("pitch_erate_large", 20.0)
+    assert plant_e == plant  # the same plant FMU serves both scenarios
+    lp = run(plant, baseline.LQRI(design), rc)
+    ctrl = FmuController(lqri_fmu)
+    shaped = 0
+    step = ctrl.step
+
+    def counted(t, x_hat, r):  # the FMU's own flags, step by step
+        nonlocal shaped
+        u = step(t, x_hat, r)
+        shaped += ctrl.flags()[1] != 0
+        return u
+
+    ctrl.step = counted
+    _fly_and_compare(plant_fmu, ctrl, rc, plant, lp)
+    assert shaped > 100
+
+
+def test_fmu_holds_through_bad_encoder_samples(lqri_fmu):
+    """NaN encoder inputs: the law is skipped, the last good command held 0.1 s, then
+    hover; flagged in the held output."""
+    hover = np.full(2, scenario_setup("pitch_erate_large", 1.0)[2].Vs0 / 2.0)
+    ctrl = FmuController(lqri_fmu)
+    try:
+        ctrl.reset()
+        good = ctrl.step(0.0, np.array([0.2, 0, 0, 0, 0, 0]), np.zeros(4))
+        seen = []
+        for k in range(1, 80):
+            u = ctrl.step(k * 0.002, np.full(6, np.nan), np.zeros(4))
+            src, cause, _ = ctrl.status()
+            held, _ = ctrl.flags()
+            assert cause == 5 and held & 16 and held & 7 == 7  # bad input, guard, encoders
+            seen.append(src)
+            np.testing.assert_array_equal(u, good if src == 1 else hover)
+        assert seen.count(1) == 50 and seen.count(3) == 29  # 0.1 s held, then hover
+    finally:
+        ctrl.close()
 
 
 def test_tunable_and_bad_calls(c_build, tmp_path):

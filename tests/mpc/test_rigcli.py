@@ -54,17 +54,19 @@ def test_registry_builds_each_chain_with_the_last_resort():
 @pytest.mark.slow
 def test_c_controllers_answer_as_the_python_ones():
     # the exported C LQR+I in the server's chain gives the Python law's voltages: the C
-    # and Python forms of one design (equality to 1e-12 V in tests/cexport), in flight
-    # about hover (the C does not shape references near the table: see mpc.envelope)
+    # and Python forms of one design (equality to 1e-12 V in tests/cexport), about
+    # hover, with references beyond the envelope (shaped alike) and bad samples (held)
     design = params.preset("report_2019")
     py = rigcli.build_chain("lqri", design)[0]
     c = rigcli.build_chain("lqri-c", design)
     assert [s.name for s in c] == ["lqri-c", "lqr", "hover", "zero"]
     rng = np.random.default_rng(5)
-    for k in range(50):
+    for k in range(90):
         x = rng.normal(0.0, 0.05, 6)
         x[2] -= design.e_offset  # encoder elevation about the true horizontal
-        r = np.array([0.1, 0.02, 0.0, 0.0])
+        r = np.array([0.1, 0.02, 0.0, 0.0]) if k < 30 else np.array([3.0, 2.0, 50.0, 0.0])
+        if 60 <= k < 70:
+            x[k % 6] = np.nan
         u_py = np.asarray(py.step(k * 0.002, x, r), dtype=float)
         u_c = np.asarray(c[0].step(k * 0.002, x, r), dtype=float)
         np.testing.assert_allclose(u_c, u_py, rtol=0, atol=1e-9)  # rounding of one law
