@@ -34,8 +34,9 @@ def _cosim(jar, plant_fmu, ctrl_fmu, refs, tmp_path):
 
 @pytest.mark.parametrize("controller", ["lqri", "mpc"])
 def test_fmi4j_cosimulation_equals_python(controller, runner_jar, c_build, tmp_path):  # noqa: F811
-    name, dur = ("pitch_large", 60.0) if controller == "lqri" else ("pitch_erate_large", 10.0)
-    sc, plant, design, rc = scenario_setup(name, dur)
+    # pitch_erate_large: the LQR+I's reference is shaped near the upper elevation bound
+    sc, plant, design, rc = scenario_setup("pitch_erate_large",
+                                           60.0 if controller == "lqri" else 10.0)
     if controller == "lqri":
         py, fresh = baseline.LQRI(design), baseline.LQRI(design)
     else:

@@ -60,8 +60,11 @@ def test_valgrind_million_steps_lqri_kalman(lqri_tv):
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
 def test_valgrind_mpc(mpc_rate):
-    """Under valgrind each QP step costs ~50x: a few thousand steps cover every path."""
-    c = _fuzz(mpc_rate, 1000, 2, valgrind=True)
+    """Under valgrind each QP step costs ~50x: a thousand steps cover every path. A huge
+    but finite IMU reading sends the Kalman estimate to ~1e300, which the controller
+    rejects as a bad sample (its square overflows, as mpc.guard.sample_ok) until a
+    random reset; seed 4 meets one late (seed 2 in its first steps: no QP at all)."""
+    c = _fuzz(mpc_rate, 1000, 4, valgrind=True)
     assert c["qp"] > 0 and c["max_iter"] > 0 and c["bad_input"] > 0
 
 
