@@ -6,6 +6,9 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
 from mpc import cli as compare_cli
 from mpc import ctrlcli, simcli
 
@@ -66,3 +69,33 @@ def test_heli_compare_with_the_c_lqri(tmp_path):
                              "--out", str(tmp_path), "--quiet"]) == 0
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert "pitch_step" in json.dumps(data)
+
+
+@pytest.mark.slow
+def test_heli_compare_flies_the_shaped_c_controllers():
+    """heli-compare --controller mpc-c --controller lqri-c: on pitch_erate_large, where
+    the envelope shapes the LQR+I's elevation-rate reference, the C runs equal the
+    Python ones (the bounds of tests/cexport/test_linear.py and test_mpc.py)."""
+    from hw.params import preset
+    from hw.sim import run
+    from mpc import scenarios as S
+    from mpc.baseline import LQRI
+    from mpc.compare import LQR, MPC, run_scenario
+    from mpc.envelope import unshaped
+
+    design = preset("report_2019")
+    sc = S.SCENARIOS["pitch_erate_large"]
+    py = run_scenario(sc, design, S.perturbed(design))
+    c = run_scenario(sc, design, S.perturbed(design), c_code=("mpc-c", "lqri-c"))
+    for name, tol in ((LQR, 1e-12), (MPC, 1e-6)):
+        a, b = py.logs[name], c.logs[name]
+        np.testing.assert_allclose(np.column_stack([b["Vf"], b["Vb"]]),
+                                   np.column_stack([a["Vf"], a["Vb"]]), rtol=0, atol=tol)
+    assert c.lqr_name == "CController" and py.lqr_name == "LQRI"
+    # the shaping does act here: the law alone flies another run (1.06 V apart measured)
+    plant = S.plant_for(sc, design, S.perturbed(design))
+    bare = run(plant, unshaped(LQRI(design.with_(e_offset=plant.e_offset))),
+               sc.run_config(plant))
+    a = py.logs[LQR]
+    assert np.max(np.abs(np.column_stack([bare["Vf"], bare["Vb"]]).clip(plant.v_min, plant.v_max)
+                         - np.column_stack([a["Vf"], a["Vb"]]))) > 0.5
