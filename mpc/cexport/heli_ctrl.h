@@ -82,8 +82,9 @@ enum {
 enum {
     HELI_HELD_ENCODERS = 7,  /* bits 0..2: a non-finite encoder angle, its last value kept */
     HELI_HELD_IMU = 8,       /* an infinite IMU entry (dropped: NaN means "no sample") */
-    HELI_HELD_GUARD = 16     /* the law was skipped (bad sample or non-finite command):
-                                the command is the guard's, source says which */
+    HELI_HELD_GUARD = 16     /* the law was skipped on a bad sample (a linear law also on
+                                a non-finite command): the command is the guard's, the
+                                source says which (held / plan, or hover) */
 };
 
 /* Bits of heli_status_t.ref_shaped: reference channel i (HELI_REF_* of
