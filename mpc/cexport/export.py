@@ -43,7 +43,8 @@ from mpc.cexport import data
 CONTROLLERS = ("mpc", "lqri", "lqr")
 ESTIMATORS = ("none", "kalman")
 KALMAN_GAINS = ("gap", "periodic", "time-varying")
-RUNTIME = ("heli_ctrl.h", "heli_ctrl.c", "heli_kalman.h", "heli_kalman.c")
+RUNTIME = ("heli_ctrl.h", "heli_ctrl.c", "heli_kalman.h", "heli_kalman.c", "heli_shape.h",
+           "heli_shape.c")
 #: Runtime of MPC trees only: the dense linear algebra inside OSQP's solver.
 MPC_RUNTIME = ("heli_kkt.h", "heli_kkt.c")
 #: Programs of the tree: the C-side timing replay and the fuzz driver.
@@ -129,7 +130,7 @@ def makefile(has_mpc: bool) -> str:
 # -DHELI_KKT_OFF: OSQP's own sparse linear algebra (slower, less static memory).
 CC ?= gcc
 CFLAGS ?= {CFLAGS}
-{osqp}SRC = heli_ctrl.c heli_kalman.c heli_ctrl_data.c $(OSQP_SRC)
+{osqp}SRC = heli_ctrl.c heli_kalman.c heli_shape.c heli_ctrl_data.c $(OSQP_SRC)
 OBJ = $(SRC:.c=.o)
 
 all: libheli_ctrl.a {LIB}
@@ -210,7 +211,8 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
 
 _OURS = {*RUNTIME, *TOOLS, *MPC_RUNTIME, "heli_ctrl_replay", "heli_ctrl_fuzz",
          "heli_ctrl_dims.h", "heli_ctrl_data.c", "osqp", "Makefile", "export.json", LIB,
-         "libheli_ctrl.a", "heli_ctrl.o", "heli_kalman.o", "heli_ctrl_data.o", "heli_kkt.o"}
+         "libheli_ctrl.a", "heli_ctrl.o", "heli_kalman.o", "heli_shape.o", "heli_ctrl_data.o",
+         "heli_kkt.o"}
 
 
 def build(out: Path, target: str = LIB) -> Path:
