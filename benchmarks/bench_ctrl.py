@@ -9,9 +9,11 @@ Usage::
   elevation-rate steps) are replayed through the C MPC by
   ``heli_ctrl_replay`` (each step timed with clock_gettime, CLOCK_MONOTONIC
   and CLOCK_THREAD_CPUTIME_ID), through the ctypes binding, and through
-  the Python MPC without reference shaping (the law the C implements; its
-  own step timing, and OSQP's own ``solve_time``), in this run; the
-  commands of the three are compared.
+  the Python MPC (its own step timing, and OSQP's own ``solve_time``), in
+  this run; the commands of the three are compared. The C is exported from
+  the whole Python controller, the reference shaped to the envelope
+  (``mpc.envelope``) and the bad-sample guard (``mpc.guard``) included, and
+  it is compared with that same shaped Python controller.
 * Kalman filter: the (u, encoders, IMU) of 10 s of heli-compare's Kalman
   scenario, through the C filter (gains by gap, by phase, time-varying) and the
   Python one.
@@ -58,7 +60,6 @@ from mpc.cexport.binding import CController
 from mpc.cexport.export import build, cached_build, kalman_estimator
 from mpc.controller import MpcController
 from mpc.design import MpcConfig
-from mpc.envelope import unshaped
 
 HERE = Path(__file__).resolve().parent
 PREEMPTED_US = 20.0  # wall - CPU above this: the OS ran something else inside the step
@@ -150,8 +151,9 @@ def _num(v: float) -> str:
 
 def python_mpc_run(design, cfg, rows):
     """(commands (n, 2), its :class:`mpc.controller.MpcStats`, OSQP solve_time us (n,))
-    of the Python MPC without reference shaping on ``rows``."""
-    py = unshaped(MpcController(design, cfg))
+    of the Python MPC on ``rows``: the whole controller, its reference shaped to the
+    envelope as the exported C shapes it."""
+    py = MpcController(design, cfg)
     solve_us = []
     orig = py.qp.solve
 
@@ -223,8 +225,8 @@ def bench_mpc(design, repeats: int) -> None:
     tab.add("Python's OSQP solve_time median", per["OSQP solve_time"], "",
             per["Python median"])
     tab.print()
-    print(f"  largest command difference C and binding vs Python: {dev:.2e} V "
-          "(the issue's equality bar: 1e-6 V)")
+    print(f"  largest command difference C and binding vs the Python MPC (reference "
+          f"shaped, as the C): {dev:.2e} V (the issue's equality bar: 1e-6 V)")
 
 
 def kalman_rows():
@@ -280,7 +282,7 @@ def bench_fmu(design, repeats: int) -> None:
     n = 20000
     with tempfile.TemporaryDirectory() as tmp:
         for name, make in (("lqri", lambda: baseline.LQRI(design)),
-                           ("mpc", lambda: unshaped(MpcController(design, MpcConfig())))):
+                           ("mpc", lambda: MpcController(design, MpcConfig()))):
             fmu = export_ctrl_fmu(cached_build(design, make(), None), Path(tmp, f"{name}.fmu"))
             ctrl = FmuController(fmu)
             alone, with_io, py_rate, iters, call_us = [], [], [], [], []
@@ -315,7 +317,8 @@ def bench_fmu(design, repeats: int) -> None:
                     py.step(k * ctrl.dt, x, r)
                 py_rate.append(m / (time.perf_counter() - t0))
             ctrl.close()
-            tab = Table(f"controller FMU ({name}) through fmpy, {n} doSteps, {repeats} repeats")
+            tab = Table(f"controller FMU ({name}, reference shaped; the peer: the same "
+                        f"Python controller) through fmpy, {n} doSteps, {repeats} repeats")
             tab.add("doStep/s alone", alone, ">= 50000", py_rate, unit="/s")
             # the rate is a mean: it carries the time other processes held the CPU
             tab.add("doStep call, median", call_us)
@@ -375,8 +378,8 @@ def bench_lean(design, repeats: int) -> None:
     tab.print()
     print(f"  present C / lean C (medians on the same inputs): "
           f"{np.median(per['present median']) / np.median(per['C wall median']):.1f}x")
-    print(f"  largest command difference lean C and binding vs Python lean: {dev:.2e} V "
-          "(the issue's equality bar: 1e-6 V)")
+    print(f"  largest command difference lean C and binding vs the Python lean MPC "
+          f"(reference shaped, as the C): {dev:.2e} V (the issue's equality bar: 1e-6 V)")
 
 
 def main(argv=None) -> int:
