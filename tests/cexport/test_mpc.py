@@ -104,17 +104,20 @@ def test_lean_fallback_chain_equals_python(c_ctrl):
     assert np.diff(solved).max() > 50  # > 100 ms on the plan: its third block
 
 
-def test_lean_plan_blocks_and_expiry_equal_python(c_ctrl):
+@pytest.mark.parametrize("law_alone", (False, True))
+def test_lean_plan_blocks_and_expiry_equal_python(law_alone, c_ctrl):
     """Bad samples after one solve: each step takes the plan's block its time falls
     in, on both sides of every block start (20, 100 ms) and of the horizon's end
-    (400 ms, then hover), in C as in Python."""
+    (400 ms, then hover), in C as in Python; the whole controller (its first
+    reference shaped) and the law alone (mpc.envelope.unshaped on both sides)."""
     from hw import params
     from mpc.controller import MpcController
 
     design = params.preset("report_2019")
     cfg = MpcConfig.lean()
-    py = unshaped(MpcController(design, cfg))
-    c = c_ctrl(design, MpcController(design, cfg))
+    bare = unshaped if law_alone else (lambda ctrl: ctrl)
+    py = bare(MpcController(design, cfg))
+    c = c_ctrl(design, bare(MpcController(design, cfg)))
     x = np.array([0.0, 0.0, -design.e_offset, 0.0, 0.0, 0.0])  # hover, true elevation 0
     r = np.array([0.3, 0.0, 0.0, 0.0])
     times = [0.0, 0.002, 0.018, 0.02, 0.022, 0.098, 0.1, 0.102, 0.398, 0.4, 0.402]
