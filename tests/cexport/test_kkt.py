@@ -17,15 +17,16 @@ from hw import params
 from hw.errors import SolverError
 from mpc.cexport.export import CFLAGS, KERNELS, export, route_kernels
 from mpc.controller import MpcController
-from mpc.design import MpcConfig
+from mpc.design import DESIGNS, config_for
 
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def mpc_tree(c_build):
+@pytest.fixture(scope="module", params=DESIGNS)
+def mpc_tree(request, c_build):
+    """The MPC tree of each design: the present QP (62 x 98) and the lean one (8 x 12)."""
     design = params.preset("report_2019")
-    return c_build(design, MpcController(design, MpcConfig()))
+    return c_build(design, MpcController(design, config_for(request.param)))
 
 
 def _inputs(n=600, hold=30, seed=5):
@@ -72,8 +73,9 @@ def replays(mpc_tree, tmp_path_factory):
 def test_dense_solve_equals_osqp_sparse_code(replays):
     """The reduced KKT solve and the dense products against OSQP's own LDL' and CSC
     code on the same workspace: the same iterations every step, the same commands but
-    for the order of sums (measured ~1e-13 V; 1e-9 V leaves room for the solves that
-    run to the iteration cap, where rounding accumulates over 80 iterations)."""
+    for the order of sums (measured ~1e-13 V present, ~6e-14 V lean; 1e-9 V leaves
+    room for the solves that run to the iteration cap, where rounding accumulates
+    over 80 iterations)."""
     d, s = replays["dense"], replays["sparse"]
     np.testing.assert_array_equal(d[:, 2], s[:, 2])
     np.testing.assert_allclose(d[:, :2], s[:, :2], rtol=0, atol=1e-9)
