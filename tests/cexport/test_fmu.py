@@ -38,10 +38,40 @@ def test_fmu_is_valid_and_carries_its_sources(loop_fmus):
 
     *_, ctrl_fmu = loop_fmus
     assert validate_fmu(str(ctrl_fmu)) == []
-    names = zipfile.ZipFile(ctrl_fmu).namelist()
-    for f in ("sources/heli_ctrl.c", "sources/heli_ctrl_data.c", "sources/fmi2_ctrl.c",
-              "sources/osqp/heli_qp_workspace.c", "binaries/linux64/heli_ctrl.so"):
+    zf = zipfile.ZipFile(ctrl_fmu)
+    names = zf.namelist()
+    runtime = ("heli_ctrl.c", "heli_ctrl_data.c", "fmi2_ctrl.c", "heli_kkt.c", "heli_shape.c",
+               "osqp/heli_qp_workspace.c")
+    for f in [f"sources/{n}" for n in runtime + ("heli_kkt.h", "heli_shape.h")] + [
+            "binaries/linux64/heli_ctrl.so"]:
         assert f in names
+    md = zf.read("modelDescription.xml").decode()
+    for n in runtime:  # the C files an importer compiles from sources/
+        assert f'<File name="{n}"/>' in md
+
+
+def test_guid_covers_every_source_of_the_fmu(loop_fmus, c_build, tmp_path):
+    """The GUID is a hash of every C source and header the FMU is built from (the
+    runtime, heli_kkt, heli_shape, the generated data and OSQP's solver): changing
+    any one gives another GUID; the tree's own programs are not part of it."""
+    import shutil
+
+    from mpc.cexport.fmu import _guid
+
+    (sc, _, design, _), *_ = loop_fmus
+    tree = tmp_path / "tree"
+    shutil.copytree(c_build(design, controllers(sc, design)[0]), tree)  # the FMU's tree
+    base = _guid(tree)
+    for name in ("heli_kkt.c", "heli_kkt.h", "heli_shape.c", "heli_shape.h",
+                 "heli_kalman.h", "osqp/heli_qp_workspace.c", "osqp/src/matrix.c"):
+        f = tree / name
+        text = f.read_bytes()
+        f.write_bytes(text + b"\n")
+        assert _guid(tree) != base, name
+        f.write_bytes(text)
+    assert _guid(tree) == base
+    (tree / "heli_ctrl_fuzz.c").write_text("/* a tool, not built into the FMU */\n")
+    assert _guid(tree) == base
 
 
 def _fly_and_compare(plant_fmu, ctrl, rc, plant, lp):
