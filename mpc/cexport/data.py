@@ -34,6 +34,8 @@ class Tables:
     arrays: dict[str, np.ndarray] = field(default_factory=dict)  # double tables
     int_arrays: dict[str, np.ndarray] = field(default_factory=dict)  # int tables
     bias: np.ndarray = field(default_factory=lambda: np.zeros(6))  # IMU bias gyro, acc
+    env: np.ndarray = field(default_factory=lambda: np.zeros(0))  # reference envelope
+    hold: tuple[float, float] = (0.0, 0.0)  # the guard's hold time and its slack, s
 
 
 def _common(t: Tables, design, dt: float) -> None:
@@ -68,12 +70,12 @@ def mpc_tables(t: Tables, ctrl) -> None:
     t.scalars.update(ctrl_kind=CTRL_MPC, mode=int(cfg.mode), e_dot_index=pred.e_dot_index,
                      p_index=pred.p_index, pi_e0=lay.pi_e0, pi_edot=lay.pi_edot,
                      pi_pref=lay.pi_pref, pi_uref=lay.pi_uref, pi_uprev=lay.pi_uprev,
-                     p_max=cfg.p_max, e_min=e_lo, e_max=e_hi,
-                     tb=cfg.block * cfg.dt, mpc_dt=ctrl.dt)
+                     p_max=cfg.p_max, e_min=e_lo, e_max=e_hi, mpc_dt=ctrl.dt)
     t.ints.update(idx=list(ctrl._idx) + [0] * (5 - len(ctrl._idx)), trk=list(ctrl._trk),
                   ch=list(ctrl._ch))
     t.arrays.update(target=pred.target, K=pred.K, F=qp.F, Gl=qp.Gl, Gu=qp.Gu, l0=qp.l0,
-                    u0=qp.u0, q0=qp.q0, Eu=qp.Eu, Fu=qp.Fu, U_unc=qp.U_unc)
+                    u0=qp.u0, q0=qp.q0, Eu=qp.Eu, Fu=qp.Fu, U_unc=qp.U_unc,
+                    block_t=ctrl._t_blocks)  # the plan fallback's block starts (non-uniform)
     if qp.F.shape != (nu, lay.nc):
         raise ConfigError(f"QP linear-term map must be ({nu}, {lay.nc}), got {qp.F.shape}")
     kinds = _row_kinds(qp, cfg)
@@ -129,15 +131,66 @@ def kalman_tables(t: Tables, est) -> None:
         raise ConfigError(f"the C filter runs at the loop period {PLANT_DT} s, got {model.dt}")
 
 
+def shape_tables(t: Tables, ctrl) -> None:
+    """The entrance and exit of ``ctrl`` (heli_shape.c): the envelope it shapes its
+    reference with (:mod:`mpc.envelope`) and the bad-sample hold (:mod:`mpc.guard`).
+
+    The envelope is the vector the Python controller itself uses: the compiled
+    law's ``ref_env`` for the baseline laws, the MPC's own copy; a law without
+    shaping (:func:`mpc.envelope.unshaped`) exports the open envelope (+-inf).
+    """
+    from mpc import guard
+    from mpc.envelope import N_ENV, OPEN, shape_reference
+
+    law = getattr(ctrl, "law", None)
+    if law is not None and hasattr(law, "ref_env"):
+        if law.ref_shape is None:
+            env = OPEN.as_vector()
+        elif law.ref_shape is not shape_reference:
+            raise ConfigError(f"the C controller shapes references with "
+                              f"mpc.envelope.shape_reference only, got {law.ref_shape!r}")
+        else:
+            env = law.ref_env
+    else:
+        env = getattr(ctrl, "_env", None)
+    env = np.asarray(env, float)
+    if env.shape != (N_ENV,) or np.any(np.isnan(env)):
+        raise ConfigError(f"the reference envelope must be {N_ENV} numbers (inf: no bound), "
+                          f"got {env}")
+    t.env = env
+    hold = getattr(ctrl, "_hold", None)
+    t.hold = (float(hold.hold_s if hold is not None else guard.HOLD_S), float(guard.HOLD_TOL))
+
+
+def shape_defines() -> list[str]:
+    """The layouts heli_shape.c indexes, from the Python enums and the envelope's fields."""
+    from dataclasses import fields
+
+    from hw.references import Ref
+    from hw.sim import Meas
+    from mpc.envelope import N_ENV, Envelope
+
+    lines = [f"#define HELI_N_ENV {N_ENV}"]
+    lines += [f"#define HELI_ENV_{f.name.upper()} {i}" for i, f in enumerate(fields(Envelope))]
+    lines += [f"#define HELI_REF_{r.name} {int(r)}" for r in Ref]
+    lines += [f"#define HELI_MEAS_{m.name} {int(m)}" for m in Meas]
+    return lines
+
+
+def _c_env(v: float) -> str:
+    """A double of the envelope: +-inf as C99's INFINITY (no bound)."""
+    return ("-INFINITY" if v < 0 else "INFINITY") if np.isinf(v) else _c(v)
+
+
 DIM_NAMES = ("HELI_LAW_NZ", "HELI_MPC_N", "HELI_MPC_M", "HELI_MPC_NC", "HELI_MPC_NX",
              "HELI_MPC_NB", "HELI_MPC_NPI", "HELI_MPC_N_SOFT", "HELI_MPC_N_SLACK",
              "HELI_MPC_HAS_E", "HELI_KF_G", "HELI_KF_HAS_TV")
 POINTERS = ("law_A", "law_B", "law_C", "law_D", "law_v0", "target", "K", "F", "Gl", "Gu",
-            "l0", "u0", "q0", "Eu", "Fu", "U_unc", "row_kind", "soft_rows", "slack_rows",
+            "l0", "u0", "q0", "Eu", "Fu", "U_unc", "block_t", "row_kind", "soft_rows", "slack_rows",
             "kf_A", "kf_B", "kf_C", "kf_Q", "kf_R", "kf_P0", "kf_gains", "kf_H", "kf_Hp")
 SCALARS = ("ctrl_kind", "est_kind", "dt", "Vs0", "v_min", "v_max", "e_offset", "rate_c",
            "rate_wc", "mode", "e_dot_index", "p_index", "pi_e0", "pi_edot", "pi_pref",
-           "pi_uref", "pi_uprev", "p_max", "e_min", "e_max", "tb", "mpc_dt", "kf_kind", "l_h")
+           "pi_uref", "pi_uprev", "p_max", "e_min", "e_max", "mpc_dt", "kf_kind", "l_h")
 
 
 def build_tables(design, ctrl, est=None) -> Tables:
@@ -155,6 +208,7 @@ def build_tables(design, ctrl, est=None) -> Tables:
         raise ConfigError(f"no C form for controller {type(ctrl).__name__}")
     if est is not None:
         kalman_tables(t, est)
+    shape_tables(t, ctrl)
     for name, arr in t.arrays.items():
         if not np.all(np.isfinite(arr)):
             raise ConfigError(f"exported table {name} has non-finite entries")
@@ -170,6 +224,7 @@ def dims_header(t: Tables) -> str:
     lines = ["/* Sizes of this export (generated by mpc.cexport). */",
              "#ifndef HELI_CTRL_DIMS_H", "#define HELI_CTRL_DIMS_H"]
     lines += [f"#define {n} {int(t.dims.get(n, 0))}" for n in DIM_NAMES]
+    lines += shape_defines()
     lines.append("#endif")
     return "\n".join(lines) + "\n"
 
@@ -177,7 +232,8 @@ def dims_header(t: Tables) -> str:
 def data_source(t: Tables, provenance: str) -> str:
     """``heli_ctrl_data.c``: the tables and the ``heli_ctrl_data`` instance."""
     out = ["/* The designed controller's numbers (generated by mpc.cexport).",
-           f" * {provenance}", " */", '#include "heli_ctrl.h"', ""]
+           f" * {provenance}", " */", "#include <math.h> /* INFINITY */", "",
+           '#include "heli_ctrl.h"', ""]
     for name, arr in t.arrays.items():
         flat = np.asarray(arr, float).reshape(-1)  # row-major, as the C indexes it
         body = ",\n  ".join(", ".join(_c(v) for v in flat[i:i + 4])
@@ -195,6 +251,8 @@ def data_source(t: Tables, provenance: str) -> str:
     for name, vals in t.ints.items():
         out.append(f"  .{name} = {{{', '.join(str(int(v)) for v in vals)}}},")
     out.append(f"  .bias = {{{', '.join(_c(v) for v in t.bias)}}},")
+    out.append(f"  .shape = {{.env = {{{', '.join(_c_env(v) for v in t.env)}}}, "
+               f".hold_s = {_c(t.hold[0])}, .hold_tol = {_c(t.hold[1])}}},")
     for name in POINTERS:
         if name in t.arrays or name in t.int_arrays:
             out.append(f"  .{name} = t_{name},")

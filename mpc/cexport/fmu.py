@@ -28,6 +28,7 @@ from hw.fmu.export import FMI_HEADERS, UNITS, VERSION_SCRIPT, fmi_header_dir
 from hw.imu import IMU_NAMES, IMU_UNITS
 from hw.native import c_compiler
 from hw.references import REF_NAMES, REF_UNITS
+from mpc.cexport.export import CFLAGS, TOOLS
 
 MODEL_IDENTIFIER = "heli_ctrl"
 WRAPPER = "fmi2_ctrl.c"
@@ -46,7 +47,11 @@ INT_OUTPUTS = [(0, "source", "which law gave the command: 0 QP, 1 plan, 2 LQR fa
                              "3 hover, 4 linear law"),
                (1, "cause", "why not the QP: 0 none, 1 iteration cap, 2 solver status, "
                             "3 non-finite, 5 bad input, 6 not initialised"),
-               (2, "iterations", "OSQP iterations of the last step")]
+               (2, "iterations", "OSQP iterations of the last step"),
+               (3, "held", "bits: 1, 2, 4 encoder p, e, lambda held; 8 an IMU entry "
+                           "dropped; 16 the law skipped, the guard's command"),
+               (4, "ref_shaped", "bits: the reference channel shaped to the envelope: "
+                                 "1 p, 2 e_dot, 4 lambda, 8 e")]
 TUNABLES = ([(30, "p_max", "rad", "soft pitch limit (MPC)"),
              (31, "e_min", "rad", "soft elevation limit, low (MPC, true elevation)"),
              (32, "e_max", "rad", "soft elevation limit, high (MPC, true elevation)"),
@@ -56,10 +61,19 @@ TUNABLES = ([(30, "p_max", "rad", "soft pitch limit (MPC)"),
                for i, (nm, un) in enumerate(zip(IMU_NAMES, IMU_UNITS, strict=True))])
 
 
+def _sources(tree: Path) -> list[str]:
+    """The C sources and headers of ``tree`` the FMU is built from (relative paths,
+    sorted): the runtime, the generated data, heli_kkt and OSQP's solver where the
+    tree has them; not the tree's own programs (export.TOOLS)."""
+    return sorted(p.relative_to(tree).as_posix() for p in tree.rglob("*")
+                  if p.suffix in (".c", ".h") and p.name not in TOOLS)
+
+
 def _guid(tree: Path) -> str:
+    """A GUID from every source the FMU's binary is compiled from, and the wrapper."""
     h = hashlib.sha256()
-    for name in ("heli_ctrl_data.c", "heli_ctrl_dims.h", "heli_ctrl.c", "heli_ctrl.h",
-                 "heli_kalman.c"):
+    for name in _sources(tree):
+        h.update(name.encode() + b"\0")
         h.update((tree / name).read_bytes())
     h.update(resources.files("mpc.cexport").joinpath(WRAPPER).read_bytes())
     return "{" + str(uuid.UUID(h.hexdigest()[:32])) + "}"
@@ -151,8 +165,7 @@ def export_ctrl_fmu(tree: Path, out: Path) -> Path:
         hdr = fmi_header_dir()
         for name in FMI_HEADERS[2]:
             shutil.copyfile(hdr / name, src / name)
-        c_files = sorted(p.relative_to(src).as_posix() for p in src.rglob("*.c")
-                         if p.name not in ("heli_ctrl_replay.c", "heli_ctrl_fuzz.c"))
+        c_files = [f for f in _sources(src) if f.endswith(".c")]
         (root / "modelDescription.xml").write_text(
             model_description(guid, starts, dt, c_files, info))
         bin_dir = root / "binaries" / "linux64"
@@ -161,7 +174,7 @@ def export_ctrl_fmu(tree: Path, out: Path) -> Path:
         vscript.write_text(VERSION_SCRIPT.format(prefix="fmi2"))
         inc = [f"-I{src}", f"-I{src / 'osqp'}", f"-I{src / 'osqp/inc/public'}",
                f"-I{src / 'osqp/inc/private'}"]
-        cmd = [c_compiler(), "-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", *inc,
+        cmd = [c_compiler(), *CFLAGS.split(), "-shared", *inc,  # the flags of the tree's make
                *(str(src / f) for f in c_files), f"-Wl,--version-script={vscript}",
                "-Wl,-z,defs", "-o", str(bin_dir / f"{MODEL_IDENTIFIER}.so"), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -218,6 +231,10 @@ class FmuController:
     def status(self) -> list[int]:
         """[source, cause, iterations] of the last step."""
         return list(self.fmu.getInteger([0, 1, 2]))
+
+    def flags(self) -> list[int]:
+        """[held, ref_shaped] bits of the last step (heli_ctrl.h)."""
+        return list(self.fmu.getInteger([3, 4]))
 
     def close(self) -> None:
         self.fmu.terminate()
