@@ -63,16 +63,23 @@ def plot_hover_map(result, exps: list[xp.Experiment], path: Path) -> bool:
     encoder elevation, with the fitted model's curve (eq. 2b at p = 0, no
     travel rate; each session with its own e_offset). Right: measured minus
     model Vs of each window against its travel rate (the centrifugal term).
-    Returns False (and writes nothing) when no window qualifies.
+    When no window qualifies (the arm never held still for half a second),
+    the model's curve is drawn over the logs' elevation range with a note
+    saying so. Returns whether any window qualified.
     """
     from matplotlib.figure import Figure
 
     offs = result.solution.session_offsets
     hm = metrics.hover_map(result.params, exps, offs)
-    if hm["vs"].size == 0:
-        return False
     fig = Figure(figsize=(11, 4.5))
     ax, ax2 = fig.subplots(1, 2)
+    if hm["vs"].size == 0:
+        e = np.concatenate([ex.y[ex.usable, xp.OUT_E] for ex in exps] + [np.zeros(1)])
+        eg = np.linspace(e.min() - 0.05, e.max() + 0.05, 100)
+        ax.plot(eg, result.params.hover_vs(eg), "-", color="C0", lw=1.5, label="model")
+        for a in (ax, ax2):
+            a.text(0.5, 0.5, "no quasi-static window in these logs\n(the arm never held "
+                   "still for 0.5 s)", transform=a.transAxes, ha="center", va="center")
     for i, name in enumerate(dict.fromkeys(hm["session"].tolist())):
         m = hm["session"] == name
         col = f"C{i % 10}"
@@ -94,7 +101,7 @@ def plot_hover_map(result, exps: list[xp.Experiment], path: Path) -> bool:
     ax2.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    return True
+    return bool(hm["vs"].size)
 
 
 def fill_report(result, exps: list[xp.Experiment], folder: Path,

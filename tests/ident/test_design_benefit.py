@@ -26,7 +26,9 @@ WEAK = ("e_offset", "J_e", "d_e", "k_elev")
 def benefit():
     truth = synthetic.synthetic_rig(friction=False)
     held = [synthetic.make_log(truth, duration=20.0, seed=s) for s in (11, 12, 13)]
-    rig = params.preset("heli_3_10").with_(k_cf=1.0)
+    # the anchor without the stops, as the synthetic rig flies (its flights dip below the
+    # table: scored with the preset's stops, the held-out predictions would land on it)
+    rig = params.preset("heli_3_10").with_(k_cf=1.0, k_stop=0.0)
     return truth, dz.benefit(truth, rig, baseline.LQRI, held, structure="lag+pendulum+spring")
 
 
@@ -48,10 +50,12 @@ def test_designed_plan_pins_the_weak_parameters(benefit):
 def test_fit_from_the_designed_plan_holds_on_other_sessions(benefit):
     _, b = benefit
     start, designed = b.held_out["start"], b.held_out["designed"]
-    # held-out 0.5 s elevation change fit: measured 75.5 % -> 93.9 % (1 mrad encoder
-    # noise caps it near 95 %); pitch stays as good (96.3 % both)
+    # held-out 0.5 s elevation change fit: measured 93.9 % (1 mrad encoder noise caps it
+    # near 95 %). Since the hover windows must be still, the part-1-like fit holds there too
+    # (93.8 %, its hover rows no longer bend J_e): the plan's benefit is in the intervals
+    # above, and the designed fit is no worse anywhere
     assert designed[1] > 90.0
-    assert designed[1] > start[1] + 10.0
+    assert designed[1] > start[1] - 1.0
     assert designed[0] > start[0] - 1.0
     env = dz.coverage(b.design.best.log)
     # the plan spans the envelope: pitch both ways, elevation over 0.3 rad, the arm turning

@@ -59,8 +59,11 @@ def test_each_session_gets_its_own_offset(two_sessions, tmp_path):
     assert (rep / "hover_map.png").stat().st_size > 10_000  # a drawn figure, not an empty file
     summary = json.loads((rep / "stats.json").read_text())
     assert summary["sessions"]["e_offset"] == offs
+    # (the multisine flights of these logs never hold still for 0.5 s: no window, no band)
+    hm = metrics.hover_map(res.params, fitting.experiments(two_sessions), offs)
+    assert summary["hover"]["n_windows"] == hm["vs"].size
     bands = summary["hover"]["bands"]
-    assert bands and all(b["n_windows"] >= metrics.HOVER_BAND_MIN for b in bands)
+    assert all(b["n_windows"] >= metrics.HOVER_BAND_MIN for b in bands)
     assert sum(b["n_windows"] for b in bands) <= summary["hover"]["n_windows"]
 
 
