@@ -144,8 +144,8 @@ def score(params: RigParams, sessions: dict[str, list[xp.Experiment]], *,
     """
     if not sessions or not any(sessions.values()):
         raise ConfigError("validation needs at least one session with logs")
-    per, bad = [], []
-    for name, exps in list(sessions.items()):
+    per, bad, every = [], [], []
+    for name, exps in sessions.items():
         if not exps:
             raise ConfigError(f"session {name!r} has no logs")
         if consistent_only:
@@ -153,11 +153,10 @@ def score(params: RigParams, sessions: dict[str, list[xp.Experiment]], *,
             bad += b
             if not exps:
                 raise ConfigError(f"session {name!r}: no log to score: {b[0].reason()}")
-            sessions = sessions | {name: exps}
+        every += exps
         per.append(SessionScore(name, tuple(ex.name for ex in exps),
                                 metrics.pooled_fit(params, exps), band_scores(params, exps,
                                                                                **band_kw)))
-    every = [ex for exps in sessions.values() for ex in exps]
     return Validation(params.name, tuple(per), metrics.pooled_fit(params, every),
                       band_scores(params, every, **band_kw), tuple(bad))
 
