@@ -12,6 +12,7 @@ each is clamped to ``[v_min, v_max]`` as the rig's amplifier does.
 Equations (lab report eq. 2a-2c, with the terms the report left out)::
 
     J_p p''      = l_p (F(Vb) - F(Vf)) - d_p p' - c_p sgn(p') - k_pitch sin p
+                   - k_flap (F(Vf) + F(Vb)) l_h cos e lambda'
     J_e e''      = g (m_c l_c - 2 m_p l_h) cos e + (F(Vf) + F(Vb)) l_h cos p
                    - d_e e' - c_e sgn(e') - k_elev sin e
     J_lambda l'' = (F(Vf) + F(Vb)) l_h sin p cos e - d_lambda l' - c_lambda sgn(l')
@@ -78,7 +79,7 @@ THETA_FIELDS: tuple[str, ...] = (
     "g", "l_c", "l_h", "l_p", "m_p", "m_c", "Kf", "J_p", "J_e", "J_lambda",
     "e_offset", "d_p", "d_e", "d_lambda", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
-    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt", "k_rev",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt", "k_rev", "k_flap",
 )
 THETA_INDEX: dict[str, int] = {k: i for i, k in enumerate(THETA_FIELDS)}
 N_THETA = len(THETA_FIELDS)
@@ -140,8 +141,13 @@ def rhs_expr(x, u, theta, motor_lag: bool, d=None):
         return c * ca.tanh(w / COULOMB_EPS)
 
     # eq. (2a) + viscous damping + Coulomb friction + pendulum restoring torque
+    # ... + the rotors' flapping moment: a rotor in edgewise flow tilts its disc back
+    # against the flow, a pitch moment k_flap T v proportional to its thrust T and to the
+    # in-plane airspeed v; the arm's travel moves the head along the line of its two rotors
+    # at v = l_h cos(e) lambda' (k_flap = 0: the report's eq. 2a)
     p_dd = (t["l_p"] * (f_b - f_f) - t["d_p"] * pd - coulomb(t["c_p"], pd)
-            - t["k_pitch"] * ca.sin(p) + d[0]) / t["J_p"]
+            - t["k_pitch"] * ca.sin(p)
+            - t["k_flap"] * thrust_sum * t["l_h"] * ca.cos(e) * lamd + d[0]) / t["J_p"]
     # eq. (2b)
     grav = t["g"] * (t["m_c"] * t["l_c"] - 2.0 * t["m_p"] * t["l_h"])
     # ... + an elevation restoring torque about the true horizontal (k_elev, default 0)

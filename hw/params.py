@@ -62,6 +62,8 @@ FIELD_INFO: dict[str, tuple[str, str, str]] = {
     "k_rev": ("1", "thrust of a propeller driven backwards (negative voltage) as a fraction "
               "of the forward thrust at the same |V|; 1 = symmetric (the report's eq. 1)",
               "nonneg"),
+    "k_flap": ("s", "the rotors' flapping moment on the pitch: k_flap T v for a thrust T in an "
+               "in-plane airspeed v = l_h cos(e) lambda' (the arm's travel); 0 = none", "any"),
 }
 
 #: The rig's elevation stops, rad: the true elevation stays within +-E_STOP.
@@ -73,7 +75,7 @@ TOML_KEYS: tuple[str, ...] = (
     "Kf", "J_p", "J_e", "J_lambda", "e_offset", "d_p", "d_e", "d_lambda",
     "l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_min", "v_max",
     "tau_m", "k_pitch", "c_p", "c_e", "c_lambda", "k_elev", "Kf2", "k_cf",
-    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt", "k_rev",
+    "p_stop", "e_stop_low", "e_stop_high", "k_stop", "J_xz", "p_tilt", "k_rev", "k_flap",
 )
 
 
@@ -128,6 +130,9 @@ class RigParams:
     # A fixed-pitch propeller spun backwards pushes far less than forwards (1: the report's
     # symmetric eq. 1).
     k_rev: float = 1.0
+    # A rotor carried edgewise through the air by the arm's travel tilts its disc back
+    # against the flow (blade flapping), a pitch moment with its thrust (0: the report's model).
+    k_flap: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -68,6 +68,7 @@ MANOEUVRE: dict[str, str] = {
     "J_xz": "steady travel at several rates (hover while the arm turns)",
     "p_tilt": "pitch holds at both signs while hovering",
     "k_rev": "fast pitch steps that drive one motor below 0 V",
+    "k_flap": "pitch and travel steps while the arm turns at several rates, both ways",
 }
 
 
@@ -116,13 +117,15 @@ def default_prior(base: RigParams) -> Prior:
     below the pitch axis, 3 cm below the elevation axis), J_xz 0 +- 0.1 kg m^2
     (the head's 1.44 kg 10 cm off the arm line at 0.66 m) and p_tilt
     0 +- 0.1 rad (6 deg), k_rev 0.5 +- 0.5 (a propeller driven backwards pushes
-    a fraction of its forward thrust), and the consistency relations.
+    a fraction of its forward thrust), k_flap 0 +- 0.05 s (per m/s of edgewise flow, a moment
+    of the thrust at a 5 cm lever), and the consistency relations.
     """
     jp, je, jl = point_mass_inertias(base.l_c, base.l_h, base.l_p, base.m_p, base.m_c)
     return Prior(terms={"J_p": (jp, INERTIA_REL_SD), "J_e": (je, INERTIA_REL_SD),
                         "J_lambda": (jl, INERTIA_REL_SD), "tau_m": (0.1, 1.0),
                         "k_pitch": (0.0, 0.2), "k_elev": (0.0, 1.0),
-                        "J_xz": (0.0, 0.1), "p_tilt": (0.0, 0.1), "k_rev": (0.5, 0.5)})
+                        "J_xz": (0.0, 0.1), "p_tilt": (0.0, 0.1), "k_rev": (0.5, 0.5),
+                        "k_flap": (0.0, 0.05)})
 
 
 def with_overrides(prior: Prior, items: dict[str, tuple[float, float]]) -> Prior:
@@ -180,7 +183,7 @@ def rows(prior: Prior, theta: np.ndarray, free: tuple[str, ...], is_log: dict[st
 LINEAR_SCALE = {"e_offset": 0.1, "k_pitch": 0.01, "d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05,
                 "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01, "k_elev": 0.1,
                 "k_cf": 0.1, "Kf2": 0.01, "J_xz": 0.02, "p_tilt": 0.02,
-                "k_rev": 0.1}
+                "k_rev": 0.1, "k_flap": 0.005}
 
 
 def z_scale(free: tuple[str, ...], linear: frozenset[str]) -> np.ndarray:

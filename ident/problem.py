@@ -42,12 +42,13 @@ DEFAULT_FREE: tuple[str, ...] = ("Kf", "J_p", "J_e", "J_lambda", "e_offset",
                                  "d_p", "d_e", "d_lambda")
 #: Parameters the fit can free (the others are geometry, masses and the clamp).
 FITTABLE: tuple[str, ...] = DEFAULT_FREE + ("tau_m", "k_pitch", "c_p", "c_e", "c_lambda",
-                                            "k_elev", "k_cf", "Kf2", "J_xz", "p_tilt", "k_rev")
+                                            "k_elev", "k_cf", "Kf2", "J_xz", "p_tilt", "k_rev",
+                                            "k_flap")
 #: Fitted on a linear scale (may be zero or negative: offsets, the restoring
 #: torque, and damping/friction terms whose absence is a physical answer);
 #: all others (Kf, inertias, lag) are positive and fitted in log space.
 LINEAR = frozenset({"e_offset", "k_pitch", "d_p", "d_e", "d_lambda", "c_p", "c_e", "c_lambda",
-                    "k_elev", "k_cf", "Kf2", "J_xz", "p_tilt", "k_rev"})
+                    "k_elev", "k_cf", "Kf2", "J_xz", "p_tilt", "k_rev", "k_flap"})
 #: Starting values for terms a preset leaves at zero (log space cannot start at 0).
 START = {"d_p": 0.01, "d_e": 0.05, "d_lambda": 0.05, "tau_m": 0.1, "k_pitch": 0.0, "k_elev": 0.0,
          "c_p": 0.005, "c_e": 0.01, "c_lambda": 0.01}
@@ -65,7 +66,8 @@ def default_bounds(base: RigParams) -> dict[str, tuple[float, float]]:
             "c_p": (0.0, 2.0), "c_e": (0.0, 2.0), "c_lambda": (0.0, 2.0),
             "k_elev": (-10.0, 10.0), "Kf2": (0.0, 0.2),
             "k_cf": (0.0, 0.99 * base.J_lambda / base.J_e),
-            "J_xz": (-0.3 * je, 0.3 * je), "p_tilt": (-0.3, 0.3), "k_rev": (0.0, 1.5)}
+            "J_xz": (-0.3 * je, 0.3 * je), "p_tilt": (-0.3, 0.3), "k_rev": (0.0, 1.5),
+            "k_flap": (-0.2, 0.2)}
 
 
 @dataclass(frozen=True)

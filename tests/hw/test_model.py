@@ -193,3 +193,17 @@ def test_reverse_thrust_ratio(report):
         xa = np.array(f(x, [0.0, v], model.theta_of(p), np.zeros(3))).ravel()
         force = k * (p.Kf * v + p.Kf2 * v * abs(v))
         assert xa[1] == pytest.approx(p.l_p * force / p.J_p, rel=1e-12)
+
+
+def test_flapping_moment_of_the_turning_arm(report):
+    # k_flap: the pitch moment k_flap T v of both rotors' thrust T in the edgewise flow
+    # v = l_h cos(e) lambda' of the turning arm; none at rest, odd in the travel rate
+    f = model.dynamics(False)
+    p = report.with_(k_flap=0.01)
+    v = 3.0
+    force = 2.0 * p.Kf * v
+    for e, rate in ((0.0, 0.0), (0.3, 1.5), (-0.2, -0.8)):
+        x = np.array([0.0, 0.0, e, 0.0, 0.0, rate])
+        xa = np.array(f(x, [v, v], model.theta_of(p), np.zeros(3))).ravel()
+        want = -p.k_flap * force * p.l_h * np.cos(e) * rate / p.J_p
+        assert xa[1] == pytest.approx(want, rel=1e-12, abs=1e-15)
