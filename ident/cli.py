@@ -35,6 +35,7 @@ from hw.errors import ConfigError, LogFormatError, SolverError
 from hw.files import check_file_target, check_output_dir, output_set
 from hw.log import load as load_native
 from ident import (
+    consistency,
     dataset,
     designcli,
     fitting,
@@ -251,7 +252,11 @@ def _cmd_validate(a) -> int:
     if unexcited:
         raise SolverError(f"nothing to validate on: {unexcited[0]}", "unexcited")
     ref = hwp.resolve(a.reference)
-    out = fitting.validate(params, logs, reference=ref, travel_rate_max=a.max_travel_rate)
+    exps = fitting.experiments(logs, a.max_travel_rate)
+    # which logs contradict their motion is judged once, with the model scored, so that
+    # the model and Table 1 are pooled over the same logs
+    ok, left_out = consistency.split(exps, params)
+    out = fitting.validate(params, exps, reference=ref, split=(ok, left_out))
     empty = [m["log"] for m in out["logs"] if m["n_windows"] == 0]
     if empty:
         raise LogFormatError(f"{empty[0]}: no 0.5 s windows of flight to score the "
@@ -278,10 +283,10 @@ def _cmd_validate(a) -> int:
     h = out["hover"]
     print(f"hover Vs: logs {h['measured_V']:.3f} V, model {h['model_V']:.3f} V "
           f"({100 * h['rel_error']:+.1f} %)")
-    exps = fitting.experiments(logs, a.max_travel_rate)
-    band_kw = {"e_edges": a.e_bands, "rate_edges": a.rate_bands}
-    validatecli.print_scores(validation.score(params, {"logs": exps}, **band_kw),
-                             validation.score(ref, {"logs": exps}, **band_kw))
+    band_kw = {"e_edges": a.e_bands, "rate_edges": a.rate_bands, "consistent_only": False,
+               "left_out": tuple(left_out)}
+    validatecli.print_scores(validation.score(params, {"logs": ok}, **band_kw),
+                             validation.score(ref, {"logs": ok}, **band_kw))
     return 0
 
 

@@ -38,6 +38,8 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
     # + the weaker thrust of a propeller driven backwards (held out: +0.3 and +1.0 points of
     # pitch on the two KSteinsland checks, but k_rev 0.02 from one fit and 0.65 from the
     # other: the logs drive a motor below 0 V too rarely to pin it)
+    "envelope+flap": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz",
+                                             "p_tilt", "k_flap"),
     "envelope+reverse": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz",
                                                 "p_tilt", "k_rev"),
 }
@@ -165,36 +167,31 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
             raise ConfigError(f"unknown structure {structure!r}; choose one of "
                                   f"{list(STRUCTURES)}")
         cfg = replace(cfg, free=STRUCTURES[structure])
+    exps = experiments(logs, cfg.travel_rate_max)
+    bad: list[consistency.Contradiction] = []
+    if cfg.drop_inconsistent:
+        # once, before any continuation stage: the stages then fit the same logs
+        exps, bad = _consistent(exps, base, cfg)
+        cfg = replace(cfg, drop_inconsistent=False)
     if "Kf2" in cfg.free and "Kf2" not in cfg.start:
         # Kf and Kf2 trade off: from a cold start the shooting stages diverge (measured
         # on the KSteinsland logs), from the linear-thrust solution they converge
-        lin = fit(logs, base, replace(cfg, free=tuple(k for k in cfg.free if k != "Kf2")),
+        lin = fit(exps, base, replace(cfg, free=tuple(k for k in cfg.free if k != "Kf2")),
                   prune=prune)
         if cfg.progress:
             cfg.progress("freeing the quadratic thrust term Kf2 from the linear-thrust fit")
         phys = tuple(k for k in lin.solution.free if "@" not in k)
         start = ({k: getattr(lin.params, k) for k in phys} | lin.solution.start_extra()
                  | {"Kf2": KF2_START})
-        res = fit(logs, lin.params.with_(name=base.name),
+        res = fit(exps, lin.params.with_(name=base.name),
                   replace(cfg, free=phys + ("Kf2",), start=start,
                           warm_segments=()), prune=prune, warm=lin.solution)
         # terms pruned in either stage (the second may prune Kf2 itself)
         pruned = [r.structure.split(" without ")[1] for r in (lin, res)
                   if " without " in r.structure]
         name = (structure or "custom") + (" without " + ",".join(pruned) if pruned else "")
-        return replace(res, structure=name)
-    # the model fitted has no stops: no segment may run through a contact
-    exps = [xp.cut_stops(ex, base, offset_known="e_offset" not in cfg.free)
-            for ex in experiments(logs, cfg.travel_rate_max)]
-    bad: list[consistency.Contradiction] = []
-    if cfg.drop_inconsistent:
-        exps, bad = consistency.split(exps, base)
-        for c in bad:
-            if cfg.progress:
-                cfg.progress(f"left out: {c.reason()}")
-        if not exps:
-            raise SolverError(f"nothing to identify: every log's commands contradict its "
-                              f"motion, e.g. {bad[0].reason()}", "inconsistent")
+        return replace(res, structure=name, inconsistent=tuple(bad))
+    exps = [_cut(ex, base, cfg) for ex in exps]
     sol = problem.solve(base, exps, cfg, warm=warm)
     st = stats.compute(sol)
     pruned: list[str] = []
@@ -221,6 +218,31 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     hover = metrics.hover_check(sol.params, exps, offsets=sol.session_offsets)
     return FitResult(sol.params, sol, st, fits, hover, name, tuple(ex.name for ex in exps),
                      tuple(bad))
+
+
+def _cut(ex: xp.Experiment, base: RigParams, cfg: problem.FitConfig) -> xp.Experiment:
+    # the model fitted has no stops: no segment may run through a contact
+    return xp.cut_stops(ex, base, offset_known="e_offset" not in cfg.free)
+
+
+def _consistent(exps: list[xp.Experiment], base: RigParams, cfg: problem.FitConfig
+                ) -> tuple[list[xp.Experiment], list[consistency.Contradiction]]:
+    """The experiments whose commands agree with their motion, and the others' reasons.
+
+    Judged on the samples the fit would use (stops cut); returns the experiments
+    uncut, for the fit stages to cut with their own start. Raises SolverError
+    when no log is left.
+    """
+    _, bad = consistency.split([_cut(ex, base, cfg) for ex in exps], base)
+    for c in bad:
+        if cfg.progress:
+            cfg.progress(f"left out: {c.reason()}")
+    names = {c.log for c in bad}
+    kept = [ex for ex in exps if ex.name not in names]
+    if not kept:
+        raise SolverError(f"nothing to identify: every log's commands contradict its "
+                          f"motion, e.g. {bad[0].reason()}", "inconsistent")
+    return kept, bad
 
 
 def session_params(sol: problem.Solution, ex: xp.Experiment) -> RigParams:
@@ -259,17 +281,21 @@ def select_structure(train: list, held_out: list, rig: str | RigParams,
 
 
 def validate(params: RigParams, logs: list, *, reference: RigParams | None = None,
-             travel_rate_max: float | None = None) -> dict:
+             travel_rate_max: float | None = None,
+             split: tuple[list[xp.Experiment], list[consistency.Contradiction]] | None = None
+             ) -> dict:
     """Fit % of ``params`` on logs (held out), with ``reference`` (default Table 1) beside.
 
     Returns {"logs": [...per log...], "pooled": ..., "reference": ...}. Every
     log is scored on its own; the pooled scores and the hover check leave out
     the logs whose commands contradict their motion (``not_scored``, their
-    reasons; :mod:`ident.consistency`). Raises SolverError when every log does.
+    reasons; :mod:`ident.consistency`). ``split``: that division of the logs'
+    experiments when the caller has made it already (it is not repeated).
+    Raises SolverError when every log contradicts its motion.
     """
     exps = experiments(logs, travel_rate_max)
     ref = reference or hwp.preset("report_2019")
-    ok, bad = consistency.split(exps, params)
+    ok, bad = split if split is not None else consistency.split(exps, params)
     if not ok:
         raise SolverError(f"nothing to score: {bad[0].reason()}", "inconsistent")
     return {"params": params.name, "reference": ref.name,

@@ -133,18 +133,20 @@ def band_scores(params: RigParams, exps: list[xp.Experiment], *, e_edges=E_EDGES
 
 
 def score(params: RigParams, sessions: dict[str, list[xp.Experiment]], *,
-          consistent_only: bool = True, **band_kw) -> Validation:
+          consistent_only: bool = True,
+          left_out: tuple[consistency.Contradiction, ...] = (), **band_kw) -> Validation:
     """Per-session and per-band scores of ``params`` (see module doc).
 
     ``sessions`` maps a session name to its experiments (at least one
     session with at least one experiment). ``band_kw`` goes to :func:`band_scores`.
     Logs whose commands contradict their motion are not scored (no model can
     explain them); they are listed in ``inconsistent``. ``consistent_only``
-    False scores them too.
+    False scores them too. ``left_out``: contradictions the caller found
+    already (its sessions hold the other logs); they are listed as not scored.
     """
     if not sessions or not any(sessions.values()):
         raise ConfigError("validation needs at least one session with logs")
-    per, bad, every = [], [], []
+    per, bad, every = [], list(left_out), []
     for name, exps in sessions.items():
         if not exps:
             raise ConfigError(f"session {name!r} has no logs")

@@ -82,6 +82,19 @@ def test_the_fit_and_the_scores_leave_the_log_out_and_say_so(flights):
         fitting.fit([bad], TRUTH, cfg)
 
 
+def test_a_continuation_fit_judges_the_logs_once(flights):
+    # freeing Kf2 fits in two stages (linear thrust first): the logs are judged once,
+    # before them, so the reason is given once and both stages fit the same logs
+    ex = xp.from_log(flights[0])
+    bad = _with_negative_commands(flights[0], _climb_window(ex) - 50, 300)
+    said = []
+    cfg = problem.FitConfig(free=("Kf", "Kf2"), max_iter=4, progress=said.append)
+    res = fitting.fit([bad, flights[1]], TRUTH, cfg)
+    assert sum(m.startswith("left out") for m in said) == 1
+    assert [c.log for c in res.inconsistent] == [bad.meta["source"]]
+    assert res.sources == (flights[1].meta["source"],)
+
+
 @pytest.mark.realdata
 def test_real_logs_two_contradicting_logs_in_seventy_five():
     """Measured: of the 75 flight logs of both groups, exactly two are flagged (the 17 Oct
