@@ -20,7 +20,9 @@ generated solver starts where the Python one starts. Its ADMM runs as
 generated; the linear algebra of each iteration is heli_kkt's (the reduced
 KKT system with its inverse formed once, dense products over the nonzero rows
 of each block of columns), which gives the sparse code's iterates up to
-rounding.
+rounding. Two pieces of the generated loop's bookkeeping that nothing reads
+(:data:`TRIMS`: the residuals of iteration 1, the objective at each check)
+are skipped, under a macro that builds the loop as generated.
 """
 
 from __future__ import annotations
@@ -128,6 +130,8 @@ def makefile(has_mpc: bool) -> str:
 # architecture. -DHELI_KKT_NO_CLONES: one generic version of heli_kkt.c's loops
 # (else GCC on x86-64 glibc also builds an AVX2 one, chosen at load time);
 # -DHELI_KKT_OFF: OSQP's own sparse linear algebra (slower, less static memory).
+# -DHELI_OSQP_FULL_INFO: OSQP's solve loop with all its bookkeeping, as generated
+# (the same iterates; the default skips what the solve never reads).
 CC ?= gcc
 CFLAGS ?= {CFLAGS}
 {osqp}SRC = heli_ctrl.c heli_kalman.c heli_shape.c heli_ctrl_data.c $(OSQP_SRC)
@@ -172,6 +176,45 @@ def route_kernels(qdir: Path) -> None:
     path.write_text(text.replace(include, include + '#include "heli_kkt.h"\n', 1))
 
 
+#: Bookkeeping of OSQP's generated solve loop that the direct KKT solve never reads
+#: (file, OSQP's text, the text under #ifndef HELI_OSQP_FULL_INFO). The ADMM
+#: iterates, the termination tests and the returned info but the gap integral stay
+#: as OSQP computes them; -DHELI_OSQP_FULL_INFO builds OSQP's loop as generated.
+TRIMS = (
+    # the residuals and objective of iteration 1 are there for the indirect
+    # solvers' accuracy (OSQP's own comment); every termination check computes
+    # its own (update_info before check_termination)
+    ("osqp_api.c",
+     "    if(can_check_termination || can_print || can_adapt_rho || iter == 1) {\n",
+     "    if(can_check_termination || can_print || can_adapt_rho) {\n"),
+    # the objective and duality gap at each check are read only by the gap test
+    # (check_dualgap); the solve computes them for its returned iterate at the end
+    # (has_solution), and at the iteration cap here, so info->obj_val is unchanged
+    ("auxil.c",
+     "  compute_obj_val_dual_gap(solver, x, y, prim_obj_val, dual_obj_val, dual_gap);\n",
+     "  if (solver->settings->check_dualgap || iter >= solver->settings->max_iter)\n"
+     "    compute_obj_val_dual_gap(solver, x, y, prim_obj_val, dual_obj_val, dual_gap);\n"),
+)
+
+
+def trim_info(qdir: Path) -> None:
+    """Put OSQP's generated loop's unread bookkeeping (:data:`TRIMS`) under
+    ``#ifdef HELI_OSQP_FULL_INFO``: the same iterates, fewer products per solve."""
+    texts = {}
+    for name, old, _ in TRIMS:
+        path = qdir / "src" / name
+        text = texts.get(name) or path.read_text()
+        if text.count(old) != 1:  # another OSQP: leave its loop as generated
+            raise SolverError(f"OSQP's generated {name} is not the one heli_kkt trims "
+                              f"(no single {old.strip()!r}); export with the pinned osqp")
+        texts[name] = text
+    for name, old, new in TRIMS:
+        texts[name] = texts[name].replace(
+            old, f"#ifdef HELI_OSQP_FULL_INFO\n{old}#else\n{new}#endif\n", 1)
+    for name, text in texts.items():
+        (qdir / "src" / name).write_text(text)
+
+
 def _runtime_text(name: str) -> str:
     return resources.files("mpc.cexport").joinpath(name).read_text()
 
@@ -203,6 +246,7 @@ def write_tree(out: Path, design: RigParams, ctrl, est, provenance: dict) -> dic
         for extra in ("emosqp.c", "Makefile"):  # OSQP's demo program: not part of the build
             (qdir / extra).unlink(missing_ok=True)
         route_kernels(qdir)
+        trim_info(qdir)
     (out / "Makefile").write_text(makefile(has_mpc))
     info = {**provenance, "dims": {k: int(tables.dims.get(k, 0)) for k in data.DIM_NAMES}}
     (out / "export.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
@@ -259,7 +303,7 @@ def cached_build(design: RigParams, ctrl, est, cache: Path | None = None) -> Pat
     tables = data.build_tables(design, ctrl, est)
     key_src = data.dims_header(tables) + data.data_source(tables, "")
     key_src += "".join(_runtime_text(n) for n in RUNTIME + TOOLS + MPC_RUNTIME)
-    key_src += c_compiler() + CFLAGS
+    key_src += c_compiler() + CFLAGS + repr(TRIMS)
     if hasattr(ctrl, "qp"):  # the QP's matrices and settings live in OSQP's workspace
         key_src += ctrl.qp.A.tobytes().hex() + ctrl.qp.H.tobytes().hex()
         key_src += json.dumps(ctrl.cfg.osqp, sort_keys=True)

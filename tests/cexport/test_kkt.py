@@ -2,7 +2,8 @@
 
 The equality with the Python MPC (test_mpc.py) holds with it; these tests bind
 it to OSQP's own sparse C code of the same tree, check that its AVX2 and
-generic builds agree to the bit, and check the routing of OSQP's products.
+generic builds agree to the bit, that skipping the solve loop's unread
+bookkeeping changes no bit, and check the routing of OSQP's products.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pytest
 
 from hw import params
 from hw.errors import SolverError
-from mpc.cexport.export import CFLAGS, KERNELS, export, route_kernels
+from mpc.cexport.export import CFLAGS, KERNELS, TRIMS, export, route_kernels, trim_info
 from mpc.controller import MpcController
 from mpc.design import DESIGNS, config_for
 
@@ -67,7 +68,8 @@ def replays(mpc_tree, tmp_path_factory):
     rows = _inputs()
     return {name: _replay(mpc_tree, tmp, name, flags, rows)
             for name, flags in (("dense", ""), ("generic", "-DHELI_KKT_NO_CLONES"),
-                                ("sparse", "-DHELI_KKT_OFF"))}
+                                ("sparse", "-DHELI_KKT_OFF"),
+                                ("full_info", "-DHELI_OSQP_FULL_INFO"))}
 
 
 def test_dense_solve_equals_osqp_sparse_code(replays):
@@ -87,6 +89,26 @@ def test_generic_and_vector_builds_give_the_same_bits(replays):
     """The range loops are elementwise with a*b + c unfused: the AVX2 clone (where the
     CPU has it) and the generic build compute every entry alike."""
     np.testing.assert_array_equal(replays["dense"], replays["generic"])
+
+
+def test_trimmed_bookkeeping_gives_the_same_bits(replays, mpc_tree):
+    """Without OSQP's unread bookkeeping (export.TRIMS) the solver computes the same
+    iterates: commands and iterations to the bit, capped solves included."""
+    np.testing.assert_array_equal(replays["dense"], replays["full_info"])
+    for name, old, new in TRIMS:
+        text = (mpc_tree / "osqp" / "src" / name).read_text()
+        assert text.count("#ifdef HELI_OSQP_FULL_INFO") == 1
+        assert f"HELI_OSQP_FULL_INFO\n{old}#else\n{new}#endif" in text
+
+
+def test_an_unknown_solve_loop_is_refused(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in {n for n, _, _ in TRIMS}:
+        (src / name).write_text("int f(void) { return 0; }\n")
+    with pytest.raises(SolverError, match="is not the one heli_kkt trims"):
+        trim_info(tmp_path)
+    assert "HELI_OSQP" not in (src / "auxil.c").read_text()  # left as it was
 
 
 def test_matrix_c_calls_the_dense_products(mpc_tree):
