@@ -28,7 +28,7 @@ from hw.errors import ConfigError
 from hw.sim import PLANT_DT
 from mpc.cexport.export import LIB
 
-N_COUNTERS = 13
+N_COUNTERS = 14
 _perf, _cpu = time.perf_counter, time.thread_time
 _LIBS: dict[str, ctypes.CDLL] = {}
 _OWNERS: dict[str, CController] = {}
@@ -171,7 +171,8 @@ class CController:
         return float(self.lib.heli_ctrl_get_param(self._ctx, int(pid)))
 
     def counters(self) -> np.ndarray:
-        """(13,) steps; steps by source (5); steps by cause (7) since the last reset."""
+        """(14,) steps; steps by source (5); steps by cause (8, HELI_CAUSE_*) since the last
+        reset."""
         out = (ctypes.c_long * N_COUNTERS)()
         self.lib.heli_ctrl_counters(self._ctx, out)
         return np.array(out[:], dtype=int)

@@ -71,6 +71,12 @@ def mpc_tables(t: Tables, ctrl) -> None:
                      p_index=pred.p_index, pi_e0=lay.pi_e0, pi_edot=lay.pi_edot,
                      pi_pref=lay.pi_pref, pi_uref=lay.pi_uref, pi_uprev=lay.pi_uprev,
                      p_max=cfg.p_max, e_min=e_lo, e_max=e_hi, mpc_dt=ctrl.dt)
+    # MpcController._diverging: the slack variables in rad (CondensedQp.slack) against
+    # the room between the soft limits and the rig's stops (divergence_limits)
+    design = ctrl.design
+    t.scalars.update(slack_p=lay.slack_p, slack_e=lay.slack_e,
+                     slack_scale=1.0 / cfg.soft_weight, p_stop=design.p_stop,
+                     e_stop_low=design.e_stop_low, e_stop_high=design.e_stop_high)
     t.ints.update(idx=list(ctrl._idx) + [0] * (5 - len(ctrl._idx)), trk=list(ctrl._trk),
                   ch=list(ctrl._ch))
     t.arrays.update(target=pred.target, K=pred.K, F=qp.F, Gl=qp.Gl, Gu=qp.Gu, l0=qp.l0,
@@ -190,7 +196,8 @@ POINTERS = ("law_A", "law_B", "law_C", "law_D", "law_v0", "target", "K", "F", "G
             "kf_A", "kf_B", "kf_C", "kf_Q", "kf_R", "kf_P0", "kf_gains", "kf_H", "kf_Hp")
 SCALARS = ("ctrl_kind", "est_kind", "dt", "Vs0", "v_min", "v_max", "e_offset", "rate_c",
            "rate_wc", "mode", "e_dot_index", "p_index", "pi_e0", "pi_edot", "pi_pref",
-           "pi_uref", "pi_uprev", "p_max", "e_min", "e_max", "mpc_dt", "kf_kind", "l_h")
+           "pi_uref", "pi_uprev", "p_max", "e_min", "e_max", "mpc_dt", "slack_p", "slack_e",
+           "slack_scale", "p_stop", "e_stop_low", "e_stop_high", "kf_kind", "l_h")
 
 
 def build_tables(design, ctrl, est=None) -> Tables:

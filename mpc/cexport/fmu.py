@@ -46,7 +46,8 @@ REAL_OUTPUTS = [(20, "Vf", "V", "front motor voltage command"),
 INT_OUTPUTS = [(0, "source", "which law gave the command: 0 QP, 1 plan, 2 LQR fallback, "
                              "3 hover, 4 linear law"),
                (1, "cause", "why not the QP: 0 none, 1 iteration cap, 2 solver status, "
-                            "3 non-finite, 5 bad input, 6 not initialised"),
+                            "3 non-finite, 5 bad input, 6 plan beyond the stops, "
+                            "7 not initialised"),
                (2, "iterations", "OSQP iterations of the last step"),
                (3, "held", "bits: 1, 2, 4 encoder p, e, lambda held; 8 an IMU entry "
                            "dropped; 16 the law skipped, the guard's command"),

@@ -235,9 +235,9 @@ void heli_ctrl_reset(heli_ctrl_t *ctx)
     memset(ctx->by_cause, 0, sizeof(ctx->by_cause));
 }
 
-void heli_ctrl_counters(const heli_ctrl_t *ctx, long out[13])
+void heli_ctrl_counters(const heli_ctrl_t *ctx, long out[14])
 {
-    memset(out, 0, 13 * sizeof(long));
+    memset(out, 0, 14 * sizeof(long));
     if (!initialised(ctx))
         return;
     out[0] = ctx->steps;
@@ -463,6 +463,31 @@ static int plan_block(const heli_ctrl_t *ctx, double t)
     return k;
 }
 
+/* MpcController._diverging: the plan's largest soft-limit violations (its slack
+ * variables in rad, CondensedQp.slack) reach the rig's stops, the room being that
+ * between the soft limit and the stop (divergence_limits, from the limits in use).
+ * e0: the true elevation now; an arm already outside the elevation limits (at rest
+ * on the table) may be predicted there. */
+static int diverging(const heli_ctrl_t *ctx, const double *sol, double e0)
+{
+    const heli_ctrl_data_t *d = ctx->d;
+    const double *par = ctx->par;
+    double sp = sol[d->slack_p] * d->slack_scale;
+    if (sp > d->p_stop - par[HELI_PARAM_P_MAX])
+        return 1;
+    if (!HELI_MPC_HAS_E || d->slack_e < 0)
+        return 0;
+    double se = sol[d->slack_e] * d->slack_scale;
+    double lo = par[HELI_PARAM_E_MIN] - d->e_stop_low, hi = d->e_stop_high - par[HELI_PARAM_E_MAX];
+    /* min and max as Python's: the first of equal values */
+    double room = hi < lo ? hi : lo;
+    room = 0.0 > room ? 0.0 : room;
+    double now = par[HELI_PARAM_E_MIN] - e0, above = e0 - par[HELI_PARAM_E_MAX];
+    now = above > now ? above : now;
+    now = 0.0 > now ? 0.0 : now;
+    return se > room + now;
+}
+
 /* MpcController._plan_or_hover */
 static int plan_or_hover(heli_ctrl_t *ctx, double t, double u[2])
 {
@@ -562,6 +587,8 @@ static void mpc_control(heli_ctrl_t *ctx, double t, const double xh[6], const do
         cause = status == OSQP_MAX_ITER_REACHED ? HELI_CAUSE_MAX_ITER : HELI_CAUSE_STATUS;
     else if (!finite_n(sol, HELI_MPC_N))
         cause = HELI_CAUSE_NONFINITE;
+    else if (diverging(ctx, sol, pi[d->pi_e0]))
+        cause = HELI_CAUSE_DIVERGED;
     if (cause == HELI_CAUSE_NONE) {
         memcpy(ctx->plan_x, sol, HELI_MPC_N * sizeof(double));
         memcpy(ctx->plan_dz, dz, sizeof(dz));

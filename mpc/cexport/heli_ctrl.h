@@ -58,8 +58,11 @@ enum {
     HELI_CAUSE_STATUS = 2,     /* any other non-solved status (infeasible ...) */
     HELI_CAUSE_NONFINITE = 3,  /* NaN/inf in the solution or the command */
     HELI_CAUSE_BAD_INPUT = 5,  /* non-finite measurement, estimate or reference */
-    HELI_CAUSE_NOT_INIT = 6,   /* context not initialised (or released) */
-    HELI_N_CAUSES = 7
+    HELI_CAUSE_DIVERGED = 6,   /* the plan predicts pitch or elevation beyond the rig's
+                                  stops (a soft-limit violation larger than the room
+                                  between the soft limit and the stop) */
+    HELI_CAUSE_NOT_INIT = 7,   /* context not initialised (or released); no Python peer */
+    HELI_N_CAUSES = 8
 };
 
 /* Controller and estimator kinds of heli_ctrl_data_t. */
@@ -119,6 +122,9 @@ typedef struct {
     int e_dot_index, p_index;
     int pi_e0, pi_edot, pi_pref, pi_uref, pi_uprev;
     double p_max, e_min, e_max, mpc_dt;
+    int slack_p, slack_e;              /* QP variables of the soft limits' slacks (-1: none) */
+    double slack_scale;                /* slack variable -> rad (1 / soft_weight) */
+    double p_stop, e_stop_low, e_stop_high; /* the rig's stops, rad (true elevation) */
     const double *target;              /* (NC + 2, 2) */
     const double *K;                   /* (2, NC) */
     const double *F;                   /* (NU, NC) */
@@ -209,8 +215,8 @@ int heli_ctrl_set_param(heli_ctrl_t *ctx, int id, double value);
 double heli_ctrl_get_param(const heli_ctrl_t *ctx, int id);
 
 /* Counters since the last reset: out[0] steps, out[1..5] steps by source
- * (HELI_SRC_*), out[6..12] steps by cause (HELI_CAUSE_*). */
-void heli_ctrl_counters(const heli_ctrl_t *ctx, long out[13]);
+ * (HELI_SRC_*), out[6..13] steps by cause (HELI_CAUSE_*). */
+void heli_ctrl_counters(const heli_ctrl_t *ctx, long out[14]);
 
 #ifdef __cplusplus
 }

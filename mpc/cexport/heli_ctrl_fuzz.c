@@ -112,9 +112,10 @@ int main(int argc, char **argv)
             break;
     }
     printf("steps %ld; source qp %ld plan %ld lqr %ld hover %ld law %ld; cause none %ld "
-           "max_iter %ld status %ld nonfinite %ld bad_input %ld not_init %ld\n",
+           "max_iter %ld status %ld nonfinite %ld bad_input %ld diverged %ld not_init %ld\n",
            steps, by_source[0], by_source[1], by_source[2], by_source[3], by_source[4],
-           by_cause[0], by_cause[1], by_cause[2], by_cause[3], by_cause[5], by_cause[6]);
+           by_cause[0], by_cause[1], by_cause[2], by_cause[3], by_cause[5], by_cause[6],
+           by_cause[7]);
     heli_ctrl_release(&ctx);
     return bad ? 1 : 0;
 }

@@ -153,3 +153,24 @@ def test_infeasible_qp_stays_inside_the_limits(c_ctrl):
     rec = c.records()[200:]
     assert rec[0, 2] == 80 and c.counters()[0] == 400  # the cap, counted
     assert np.all(rec[-50:, 1] == 0)  # solved again
+
+
+def test_a_plan_beyond_the_stops_falls_back_as_in_python(c_ctrl):
+    """Unshaped, the travel MPC's plan for a 20 rad travel step predicts the pitch past
+    its stop (mpc.controller.Cause.DIVERGED): the C rejects those plans as Python does,
+    with the same cause, the same fallback and the same command; counted."""
+    from hw import params
+    from hw.sim import RunConfig
+    from mpc.travel import travel_mpc
+    from tests.mpc.test_envelope import REQUESTS
+
+    design = params.preset("report_2019")
+    rc = RunConfig(duration=2.0, references=REQUESTS["travel_20"], e0=-design.e_offset)
+    py = unshaped(travel_mpc(design))
+    c = c_ctrl(design, unshaped(travel_mpc(design)))
+    lp, lc = run(design, py, rc), run(design, c, rc)
+    _assert_same(lp, lc, py, c)
+    cause = py.stats().cause
+    diverged = int(np.sum(cause == 6))  # Cause.DIVERGED = HELI_CAUSE_DIVERGED
+    assert diverged > 0 and np.all(py.stats().source[cause == 6] != 0)  # never its own move
+    assert c.counters()[6 + 6] == diverged
