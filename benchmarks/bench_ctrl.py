@@ -18,8 +18,9 @@ Usage::
   scenario, through the C filter (gains by gap, by phase, time-varying) and the
   Python one.
 * The controller FMU: doStep calls per second through fmpy's low-level
-  ``FMU2Slave`` (the LQR+I and the MPC), beside the Python controller's
-  steps per second.
+  ``FMU2Slave`` (the LQR+I, and the MPC of both designs: present and lean),
+  each beside the Python controller of the same design (its steps per
+  second); by wall clock and by the thread's CPU time.
 * The lean MPC design (``bench_lean``): the replay of bench_mpc's run flown by
   the lean MPC through the lean C MPC and the present one on the same
   inputs, through the binding, and through the Python lean MPC.
@@ -275,59 +276,102 @@ def bench_kalman(repeats: int) -> None:
         print(f"  largest estimate difference C vs Python: {dev:.1e} (the bar: 1e-9)")
 
 
+def fmu_rates(fmu_path: Path, make, n: int, repeats: int) -> dict[str, list[float]]:
+    """One controller FMU through fmpy's FMU2Slave, and its peer, per repeat.
+
+    Each repeat: ``n`` doSteps alone (each timed with perf_counter; the rate is
+    ``n`` over their sum, the CPU rate ``n`` over the thread CPU time of the loop),
+    on a constant measurement (the rig at rest) and a 0.3 rad pitch reference;
+    ``n`` more with the inputs set and the outputs read around each doStep as a
+    master does, with the step's QP iterations; and ``n / 10`` steps of the Python
+    controller ``make()`` on the same measurement and reference (the peer).
+    """
+    from mpc.cexport.fmu import FmuController
+
+    ctrl = FmuController(fmu_path)
+    per: dict[str, list[float]] = {}
+    try:
+        for _ in range(repeats):
+            ctrl.reset()
+            f, dt = ctrl.fmu, ctrl.dt
+            f.setReal([10], [0.3])
+            ts = np.empty(n)
+            perf, do_step = time.perf_counter, f.doStep
+            c0 = time.thread_time()
+            for k in range(n):
+                t0 = perf()
+                do_step(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+                ts[k] = perf() - t0
+            cpu = time.thread_time() - c0
+            per.setdefault("alone", []).append(n / ts.sum())
+            per.setdefault("cpu", []).append(n / cpu)
+            per.setdefault("call", []).append(float(np.median(ts) * 1e6))
+            its = 0
+            t0 = time.perf_counter()
+            for k in range(n):
+                f.setReal([0, 1, 2], [0.01, 0.0, 0.0])
+                f.doStep(currentCommunicationPoint=(n + k) * dt, communicationStepSize=dt)
+                f.getReal([20, 21])
+                its += f.getInteger([2])[0]  # the step's QP iterations
+            per.setdefault("with_io", []).append(n / (time.perf_counter() - t0))
+            per.setdefault("iters", []).append(its / n)
+            py = make()  # the same steps through the Python controller: the peer
+            py.reset()
+            x, r = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]), np.array([0.3, 0, 0, 0])
+            m = n // 10
+            t0 = time.perf_counter()
+            for k in range(m):
+                py.step(k * dt, x, r)
+            per.setdefault("python", []).append(m / (time.perf_counter() - t0))
+    finally:
+        ctrl.close()
+    return per
+
+
 def bench_fmu(design, repeats: int) -> None:
-    """doStep calls per second of the controller FMU through fmpy's FMU2Slave."""
-    from mpc.cexport.fmu import FmuController, export_ctrl_fmu
+    """doStep calls per second of the controller FMU through fmpy's FMU2Slave: the
+    LQR+I, and the MPC exported from each design (present, lean), each beside the
+    Python controller of the same design."""
+    from mpc.cexport.fmu import export_ctrl_fmu
 
     n = 20000
+    cases = (("LQR+I", lambda: baseline.LQRI(design)),
+             ("MPC present", lambda: MpcController(design, MpcConfig())),
+             ("MPC lean", lambda: MpcController(design, MpcConfig.lean())))
+    res, sizes = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, make in (("lqri", lambda: baseline.LQRI(design)),
-                           ("mpc", lambda: MpcController(design, MpcConfig()))):
-            fmu = export_ctrl_fmu(cached_build(design, make(), None), Path(tmp, f"{name}.fmu"))
-            ctrl = FmuController(fmu)
-            alone, with_io, py_rate, iters, call_us = [], [], [], [], []
-            for _ in range(repeats):
-                ctrl.reset()
-                f = ctrl.fmu
-                f.setReal([10], [0.3])
-                ts = np.empty(n)
-                perf, do_step, dt = time.perf_counter, f.doStep, ctrl.dt
-                for k in range(n):
-                    t0 = perf()
-                    do_step(currentCommunicationPoint=k * dt, communicationStepSize=dt)
-                    ts[k] = perf() - t0
-                alone.append(n / ts.sum())
-                call_us.append(float(np.median(ts) * 1e6))
-                its = 0
-                t0 = time.perf_counter()
-                for k in range(n):
-                    f.setReal([0, 1, 2], [0.01, 0.0, 0.0])
-                    f.doStep(currentCommunicationPoint=(n + k) * ctrl.dt,
-                             communicationStepSize=ctrl.dt)
-                    f.getReal([20, 21])
-                    its += f.getInteger([2])[0]  # the step's QP iterations
-                with_io.append(n / (time.perf_counter() - t0))
-                iters.append(its / n)
-                py = make()  # the same steps through the Python controller: the peer
-                py.reset()
-                x, r = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]), np.array([0.3, 0, 0, 0])
-                m = n // 10
-                t0 = time.perf_counter()
-                for k in range(m):
-                    py.step(k * ctrl.dt, x, r)
-                py_rate.append(m / (time.perf_counter() - t0))
-            ctrl.close()
-            tab = Table(f"controller FMU ({name}, reference shaped; the peer: the same "
-                        f"Python controller) through fmpy, {n} doSteps, {repeats} repeats")
-            tab.add("doStep/s alone", alone, ">= 50000", py_rate, unit="/s")
-            # the rate is a mean: it carries the time other processes held the CPU
-            tab.add("doStep call, median", call_us)
-            tab.add("doStep/s with set/getReal, getInteger", with_io, ">= 50000", py_rate,
-                    unit="/s")
-            tab.add("Python controller steps/s (peer)", py_rate, unit="/s")
-            if name == "mpc":  # a doStep is one MPC step: its rate is bounded by the step
-                tab.add("QP iterations per doStep, mean", iters, unit="")
-            tab.print()
+        for name, make in cases:
+            ctrl = make()
+            if hasattr(ctrl, "qp"):
+                sizes[name] = f"{ctrl.qp.layout.n} x {ctrl.qp.layout.m}"
+            path = Path(tmp, f"{name.replace(' ', '_')}.fmu")
+            res[name] = fmu_rates(export_ctrl_fmu(cached_build(design, ctrl, None), path),
+                                  make, n, repeats)
+    tab = Table(f"controller FMUs (reference shaped) through fmpy, {n} doSteps, {repeats} "
+                "repeats; the peer: the Python controller of the same design")
+    for name, _ in cases:
+        per = res[name]
+        label = f"{name} ({sizes[name]} QP)" if name in sizes else name
+        tab.add(f"{label} doStep/s", per["alone"], ">= 50000", per["python"], unit="/s")
+        tab.add(f"{name} doStep/s, thread CPU", per["cpu"], ">= 50000", per["python"],
+                unit="/s")
+        # a master's whole exchange: fmpy's setReal, getReal and getInteger calls beside
+        # the doStep (the issue's figure is the doStep's)
+        tab.add(f"{name} doStep+set/get/s", per["with_io"], "", per["python"], unit="/s")
+        tab.add(f"{name} doStep call, median", per["call"])
+        if name in sizes:
+            tab.add(f"{name} QP iterations per doStep", per["iters"], unit="")
+        tab.add(f"{name}: Python steps/s (peer)", per["python"], unit="/s")
+    tab.print()
+    # a doStep is one controller step: what it costs beyond fmpy's call (the LQR+I's
+    # doStep, a law of well under a microsecond) is the step itself
+    base = float(np.median(res["LQR+I"]["call"]))
+    for name in sizes:
+        call = float(np.median(res[name]["call"]))
+        print(f"  {name}: a doStep is one MPC step of "
+              f"{np.median(res[name]['iters']):.2f} QP iterations; its median {call:.1f} us "
+              f"is fmpy's call ({base:.1f} us, the LQR+I's doStep) and {call - base:.1f} us "
+              f"of the C step: the rate is bounded by the QP at ~{1e6 / call:,.0f}/s")
 
 
 def bench_lean(design, repeats: int) -> None:
