@@ -370,8 +370,9 @@ def bench_fmu(design, repeats: int) -> None:
         call = float(np.median(res[name]["call"]))
         print(f"  {name}: a doStep is one MPC step of "
               f"{np.median(res[name]['iters']):.2f} QP iterations; its median {call:.1f} us "
-              f"is fmpy's call ({base:.1f} us, the LQR+I's doStep) and {call - base:.1f} us "
-              f"of the C step: the rate is bounded by the QP at ~{1e6 / call:,.0f}/s")
+              f"is about fmpy's call ({base:.1f} us, the LQR+I's doStep) and "
+              f"{call - base:.1f} us of the C step: the QP bounds the rate at "
+              f"~{1e6 / call:,.0f}/s")
 
 
 def bench_lean(design, repeats: int) -> None:
