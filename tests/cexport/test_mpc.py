@@ -155,6 +155,7 @@ def test_infeasible_qp_stays_inside_the_limits(c_ctrl):
     assert np.all(rec[-50:, 1] == 0)  # solved again
 
 
+@pytest.mark.slow
 def test_a_plan_beyond_the_stops_falls_back_as_in_python(c_ctrl):
     """Unshaped, the travel MPC's plan for a 20 rad travel step predicts the pitch past
     its stop (mpc.controller.Cause.DIVERGED): the C rejects those plans as Python does,
