@@ -208,13 +208,23 @@ def unpack_answer(data: bytes) -> tuple[int, int, float, float] | None:
     return seq, status, vf, vb
 
 
-def decode_into(data: bytes, out: np.ndarray) -> int:
-    """Check a measurement datagram and write its numbers into ``out``.
+#: Positions in the tuple :func:`unpack_measurement` returns (the struct's fields in order).
+F_SEQ, F_FLAGS, F_T = 3, 4, 5
+F_MEAS, F_IMU, F_REF = slice(6, 12), slice(12, 18), slice(18, 22)
+_F_NUM = slice(5, 22)  # t, meas, imu, ref: the floats
+#: The bound every meas/imu/ref field is within when none needs its own check.
+_MAX_FIELD = min(MAX_ANGLE, MAX_RATE, MAX_ACC)
 
-    ``out`` (DECODED_SIZE = 19,) float64 receives [t, meas (6), imu (6), ref (4),
-    seq, flags] in that order (seq and flags as floats, exact). Returns 0
-    for a good datagram, else the :class:`Reject` cause (``out`` is then
-    undefined). Allocation-free apart from the tuple ``struct`` returns.
+
+def unpack_measurement(data: bytes) -> tuple | int:
+    """The fields of a good measurement datagram, else its :class:`Reject` cause.
+
+    A good one comes back as the tuple of the layout's fields in order
+    (magic, version, kind, seq, flags, t, meas (6), imu (6), ref (4)); index
+    it with :data:`F_SEQ`, :data:`F_MEAS` ... A bad one as the cause (an int
+    > 0). Plain Python on the tuple ``struct`` returns, no numpy: this is
+    the server's per-sample path, where numpy on 17 numbers costs more than
+    the checks themselves.
     """
     if len(data) != MEAS_SIZE:
         return Reject.SIZE
@@ -225,20 +235,39 @@ def decode_into(data: bytes, out: np.ndarray) -> int:
         return Reject.VERSION
     if v[2] != KIND_MEAS:
         return Reject.KIND
-    f = v[5:22]  # t, meas, imu, ref: checked in plain Python, cheaper than numpy at 17
-    for x in f:
-        if not math.isfinite(x):
-            return Reject.NONFINITE
-    if (not 0.0 <= f[0] <= MAX_TIME
-            or max(abs(f[1]), abs(f[3]), abs(f[5]), abs(f[13]), abs(f[15]), abs(f[16]))
+    f = v[_F_NUM]
+    # a sum of floats is finite only if each one is (NaN and inf propagate); a finite
+    # but overflowing sum falls through to the per-field look, which finds the range
+    if not math.isfinite(sum(f)):
+        for x in f:
+            if not math.isfinite(x):
+                return Reject.NONFINITE
+    if not 0.0 <= f[0] <= MAX_TIME:
+        return Reject.RANGE
+    if max(map(abs, f[1:])) > _MAX_FIELD and (
+            max(abs(f[1]), abs(f[3]), abs(f[5]), abs(f[13]), abs(f[15]), abs(f[16]))
             > MAX_ANGLE
             or max(abs(f[2]), abs(f[4]), abs(f[6]), abs(f[7]), abs(f[8]), abs(f[9]),
                    abs(f[14])) > MAX_RATE
             or max(abs(f[10]), abs(f[11]), abs(f[12])) > MAX_ACC):
         return Reject.RANGE
-    out[:17] = f
-    out[17] = v[3]
-    out[18] = v[4]
+    return v
+
+
+def decode_into(data: bytes, out: np.ndarray) -> int:
+    """Check a measurement datagram and write its numbers into ``out``.
+
+    ``out`` (DECODED_SIZE = 19,) float64 receives [t, meas (6), imu (6), ref (4),
+    seq, flags] in that order (seq and flags as floats, exact). Returns 0
+    for a good datagram, else the :class:`Reject` cause (``out`` is then
+    undefined). The checks are those of :func:`unpack_measurement`.
+    """
+    v = unpack_measurement(data)
+    if isinstance(v, int):
+        return v
+    out[:17] = v[_F_NUM]
+    out[17] = v[F_SEQ]
+    out[18] = v[F_FLAGS]
     return 0
 
 

@@ -40,6 +40,13 @@ from hw.sim import MEAS_NAMES
 
 IMU_COLUMNS = ("imu_gx", "imu_gy", "imu_gz", "imu_ax", "imu_ay", "imu_az")
 LATE_NS = 2_000_000  # an answer later than one 2 ms period is late
+# the flag and status bits as plain ints: IntFlag arithmetic costs microseconds a sample
+_ARMED, _IMU_VALID, _WATCHDOG, _MISSED, _RESET = (
+    int(f) for f in (pk.Flag.ARMED, pk.Flag.IMU_VALID, pk.Flag.WATCHDOG, pk.Flag.MISSED,
+                     pk.Flag.RESET))
+_LEVEL_MASK, _V_CLIPPED, _REF_CLIPPED, _GAP, _SAFE, _RESTARTED = (
+    int(s) for s in (pk.Status.LEVEL_MASK, pk.Status.V_CLIPPED, pk.Status.REF_CLIPPED,
+                     pk.Status.GAP, pk.Status.SAFE, pk.Status.RESTARTED))
 
 
 # --- the rig's envelope ------------------------------------------------------------------
@@ -54,20 +61,15 @@ class Envelope:
     e_max: float
     lambda_max: float
 
-    def clip(self, r: np.ndarray) -> bool:
-        """Clip r (4,) [p_ref, e_dot_ref, lambda_ref, e_ref] in place; True if it changed."""
-        lo = (-self.p_max, -self.e_dot_max, -self.lambda_max, self.e_min)
-        hi = (self.p_max, self.e_dot_max, self.lambda_max, self.e_max)
-        changed = False
-        for i in range(4):
-            v = r[i]
-            if v < lo[i]:
-                r[i] = lo[i]
-                changed = True
-            elif v > hi[i]:
-                r[i] = hi[i]
-                changed = True
-        return changed
+    def clip(self, r) -> tuple[list[float], bool]:
+        """r (4,) [p_ref, e_dot_ref, lambda_ref, e_ref] clipped: (the 4 floats, True if any
+        changed). Plain floats: the server calls it on every sample."""
+        p, ed, lam, e = r
+        c = [min(max(p, -self.p_max), self.p_max),
+             min(max(ed, -self.e_dot_max), self.e_dot_max),
+             min(max(lam, -self.lambda_max), self.lambda_max),
+             min(max(e, self.e_min), self.e_max)]
+        return c, (c[0] != p or c[1] != ed or c[2] != lam or c[3] != e)
 
 
 #: Elevation-rate references beyond this are not flown (rad/s): the report's
@@ -265,19 +267,22 @@ class Server:
             except Exception:  # noqa: BLE001
                 self.stats.estimator_failures += 1
 
-    def _control(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, int]:
-        """The first chain stage that answers with two finite numbers, and its level."""
+    def _control(self, t: float, x_hat: np.ndarray, r: np.ndarray
+                 ) -> tuple[float, float, int]:
+        """(Vf, Vb, level) of the first chain stage that answers with two finite numbers."""
         for level, s in enumerate(self.chain):
             try:
                 u = s.step(t, x_hat, r)
                 if u is not None:
                     u = np.asarray(u, dtype=float)
-                    if u.shape == (2,) and math.isfinite(u[0]) and math.isfinite(u[1]):
-                        return u, level
+                    if u.shape == (2,):
+                        vf, vb = u.tolist()
+                        if math.isfinite(vf) and math.isfinite(vb):
+                            return vf, vb, level
             except Exception:  # noqa: BLE001 - real-time code never raises: fall back
                 pass
             self.stats.stage_failures[s.name] += 1
-        return np.asarray(self.cfg.safe, dtype=float), pk.SAFE_LEVEL
+        return (*self.cfg.safe, pk.SAFE_LEVEL)
 
     def serve(self, ready: Callable[[int], None] | None = None) -> LinkStats:
         """Run until a stop condition; returns the counters (also in the log's metadata).
@@ -309,14 +314,18 @@ class Server:
         return st
 
     def _loop(self) -> None:
-        cfg, st, env, col = self.cfg, self.stats, self.envelope, self._col
-        dec = np.empty(pk.DECODED_SIZE)
-        r = np.empty(4)
-        u_prev = np.asarray(self.cfg.safe, dtype=float)
+        # The path from the datagram to its answer is kept to what decides the answer
+        # (checks, sequence order, reference clip, controller, voltage clip): plain
+        # Python on the fields' tuple, int flags, one clock read on either side of the
+        # controller. Counting, timing and the log row follow the send, in the slack of
+        # the 2 ms period: the latency stops at the send.
+        cfg, st, env = self.cfg, self.stats, self.envelope
+        u_prev = np.asarray(cfg.safe, dtype=float)
         vmin, vmax = cfg.v_min, cfg.v_max
-        safe = np.asarray(cfg.safe, dtype=float)
+        safe_f, safe_b = cfg.safe
         wd_ns = int(cfg.watchdog_s * 1e9)
         seqs = pk.SeqTracker()
+        observe = seqs.observe
         last_rx = 0
         first_rx = 0
         silent = False
@@ -324,17 +333,18 @@ class Server:
         self._addr = None
         self._last_seq = 0
         sock = self.sock
+        recv, unpack, control = net.recv_stamped, pk.unpack_measurement, self._control
+        send, pack = sock.sendto, pk.pack_answer
+        estimator = self.estimator
         perf = time.perf_counter_ns
         thread_ns = time.thread_time_ns
         rt = net.realtime_ns
-        c_t, c_seq, c_flags = col["t"], col["seq"], col["flags"]
-        c_meas = slice(col["p"], col["p"] + 6)
-        c_imu = slice(col["imu_gx"], col["imu_gx"] + 6)
-        c_ref = slice(col["p_ref"], col["p_ref"] + 4)
-        c_hat = col.get("p_hat")
+        names = [s.name for s in self.chain]
+        log = self.log
+        no_imu = (math.nan,) * 6
         while not self._stop.is_set():
             try:
-                data, addr, k_ns = net.recv_stamped(sock)
+                data, addr, k_ns = recv(sock)
             except TimeoutError:
                 now = perf()
                 if first_rx and not silent and now - last_rx > wd_ns:
@@ -349,92 +359,97 @@ class Server:
                 continue
             except OSError:
                 continue
-            t_ret = perf()
             rt_ret = rt()
             st.received += 1
-            why = pk.decode_into(data, dec)
-            if why:
-                st.rejected[pk.Reject(why).name.lower()] += 1
+            v = unpack(data)
+            if v.__class__ is not tuple:
+                st.rejected[pk.Reject(v).name.lower()] += 1
                 continue
-            seq = int(dec[pk.D_SEQ])
-            flags = int(dec[pk.D_FLAGS])
-            if flags & pk.Flag.RESET and silent:
+            seq = v[pk.F_SEQ]
+            flags = v[pk.F_FLAGS]
+            if flags & _RESET and silent:
                 # a new run of the rig model: it restarts its sequence after a silence
                 st.restarts += 1
                 seqs.reset()
-            gap = seqs.observe(seq)  # serial-number order: correct across the wrap
+            gap = observe(seq)  # serial-number order: correct across the wrap
             if gap < 0:
                 st.stale += 1
                 st.recovered += gap == pk.SeqTracker.REORDERED
                 continue
-            if gap:
-                st.gaps += 1
-                st.missing += gap
-            restarted = bool(flags & pk.Flag.RESET or silent)
+            restarted = flags & _RESET or silent
             if restarted:
                 # a new run, or samples resuming after a link loss: the rig has held its
                 # safe voltages meanwhile, so integrators and plans start afresh
                 self._reset_all()
+                status = _RESTARTED
+            else:
+                status = 0
             silent = False
-            self._addr = addr
-            self._last_seq = seq
-            if not first_rx:
-                first_rx = t_ret
-            last_rx = t_ret
-            if flags & pk.Flag.MISSED:
-                st.rig_missed += 1
-            wd = bool(flags & pk.Flag.WATCHDOG)
-            if wd and not rig_wd:
-                st.rig_watchdog += 1
-            rig_wd = wd
-            t = dec[pk.D_T]
-            meas = dec[pk.D_MEAS]
-            r[:] = dec[pk.D_REF]
-            status = pk.Status.RESTARTED if restarted else 0
-            if env.clip(r):
-                status |= pk.Status.REF_CLIPPED
-                st.ref_clipped += 1
+            t = v[pk.F_T]
+            rc, ref_clipped = env.clip(v[pk.F_REF])
+            if ref_clipped:
+                status |= _REF_CLIPPED
             if gap:
-                status |= pk.Status.GAP
-            imu = dec[pk.D_IMU] if flags & pk.Flag.IMU_VALID else None
+                status |= _GAP
+            # fresh arrays each sample: a controller may keep what it is given
+            x_hat = np.array(v[pk.F_MEAS])
+            r = np.array(rc)
             s0 = perf()
             c0 = thread_ns()
-            x_hat = meas.copy()  # a controller may keep it; the decode buffer is reused
-            if not flags & pk.Flag.ARMED:
-                u, level = safe, pk.SAFE_LEVEL
-                status |= pk.Status.SAFE
-                st.not_armed += 1
+            if not flags & _ARMED:
+                uf, ub, level = safe_f, safe_b, pk.SAFE_LEVEL
+                status |= _SAFE
             else:
-                if self.estimator is not None:
+                if estimator is not None:
+                    imu = np.array(v[pk.F_IMU]) if flags & _IMU_VALID else None
                     try:
-                        xh = np.asarray(self.estimator(t, u_prev, meas.copy(), imu),
-                                        dtype=float)
+                        xh = np.asarray(estimator(t, u_prev, x_hat.copy(), imu), dtype=float)
                         if xh.shape == (6,) and np.isfinite(xh).all():
                             x_hat = xh
                         else:
                             st.estimator_failures += 1
                     except Exception:  # noqa: BLE001 - fall back to the encoders
                         st.estimator_failures += 1
-                u, level = self._control(t, x_hat, r)
+                uf, ub, level = control(t, x_hat, r)
             c1 = thread_ns()
             s1 = perf()
-            vf = min(max(u[0], vmin), vmax)
-            vb = min(max(u[1], vmin), vmax)
-            if vf != u[0] or vb != u[1]:
-                status |= pk.Status.V_CLIPPED
-                st.v_clipped += 1
-            status |= level & pk.Status.LEVEL_MASK
+            vf = min(max(uf, vmin), vmax)
+            vb = min(max(ub, vmin), vmax)
+            v_clipped = vf != uf or vb != ub
+            if v_clipped:
+                status |= _V_CLIPPED
+            status |= level & _LEVEL_MASK
             try:
-                sock.sendto(pk.pack_answer(seq, status, vf, vb), addr)
+                send(pack(seq, status, vf, vb), addr)
             except OSError:
                 pass
             rt_sent = rt()
+            # --- after the answer: counters, timing, the log row ---
             t_sent = perf()
             st.answered += 1
-            name = "safe" if level == pk.SAFE_LEVEL else self.chain[level].name
-            st.levels[name] += 1
+            st.v_clipped += v_clipped
+            st.ref_clipped += ref_clipped
+            if gap:
+                st.gaps += 1
+                st.missing += gap
+            if level == pk.SAFE_LEVEL:
+                st.levels["safe"] += 1
+                st.not_armed += not flags & _ARMED
+            else:
+                st.levels[names[level]] += 1
+            if flags & _MISSED:
+                st.rig_missed += 1
+            wd = flags & _WATCHDOG
+            if wd and not rig_wd:
+                st.rig_watchdog += 1
+            rig_wd = wd
+            self._addr = addr
+            self._last_seq = seq
+            if not first_rx:
+                first_rx = t_sent
+            last_rx = t_sent
             u_prev = np.array([vf, vb])
-            lat_ns = rt_sent - k_ns if k_ns else t_sent - t_ret
+            lat_ns = rt_sent - k_ns if k_ns else rt_sent - rt_ret
             queue_ns = rt_ret - k_ns if k_ns else 0
             if lat_ns > LATE_NS:
                 cause = self._late_cause(lat_ns, queue_ns, s1 - s0, c1 - c0)
@@ -442,26 +457,16 @@ class Server:
                 st.late_causes[cause] += 1
                 if len(st.late_samples) < 1000:
                     st.late_samples.append([seq, round(lat_ns / 1e3, 1), cause, k_ns])
-            if self.log is not None:
-                row = self.log.row()
-                row[c_t], row[c_seq], row[c_flags] = t, seq, flags
-                row[c_meas] = meas
-                if imu is not None:
-                    row[c_imu] = imu
-                row[c_ref] = r
-                row[col["Vf"]], row[col["Vb"]] = vf, vb
-                row[col["Vs"]], row[col["Vd"]] = vf + vb, vb - vf
-                row[col["Vf_ctrl"]], row[col["Vb_ctrl"]] = u[0], u[1]
-                row[col["level"]], row[col["status"]], row[col["gap"]] = level, status, gap
-                row[col["lat_us"]] = lat_ns / 1e3
-                row[col["queue_us"]] = queue_ns / 1e3
-                row[col["step_us"]] = (s1 - s0) / 1e3
-                row[col["step_cpu_us"]] = (c1 - c0) / 1e3
-                if c_hat is not None:
-                    row[c_hat:c_hat + 6] = x_hat
-                if self.log.commit():
-                    # after the answer, in the slack of the period: one write per second
-                    self.log.flush()
+            if log is not None:
+                row = (t, seq, flags, *v[pk.F_MEAS],
+                       *(v[pk.F_IMU] if flags & _IMU_VALID else no_imu), *rc,
+                       vf, vb, vf + vb, vb - vf, uf, ub, level, status, gap,
+                       lat_ns / 1e3, queue_ns / 1e3, (s1 - s0) / 1e3, (c1 - c0) / 1e3)
+                if estimator is not None:
+                    row += tuple(x_hat.tolist())
+                if log.append(row):
+                    # in the slack of the period: one write per second
+                    log.flush()
                     gc.collect(0)
             self._check_budget(t_sent, first_rx, last_rx)
 

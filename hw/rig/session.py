@@ -72,7 +72,8 @@ class SessionWriter:
     block_rows : rows per block; a crash loses at most this many samples.
 
     ``row()`` hands out the next row (a view, length len(columns)) to fill
-    in place and ``commit()`` keeps it: no allocation per sample.
+    in place and ``commit()`` keeps it; ``append(values)`` keeps a row given
+    whole. Either way the row lands in the preallocated block buffer.
     """
 
     def __init__(self, path: str | os.PathLike, columns: list[str], *,
@@ -113,6 +114,13 @@ class SessionWriter:
 
     def commit(self) -> bool:
         """Keep the filled row; True when that filled the block (call :meth:`flush`)."""
+        self._n += 1
+        return self._n == self.block_rows
+
+    def append(self, values) -> bool:
+        """Keep one row given whole (len(columns) numbers, in order); True when that
+        filled the block (call :meth:`flush`). One copy into the block buffer."""
+        self._buf[self._n] = values
         self._n += 1
         return self._n == self.block_rows
 
