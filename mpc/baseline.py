@@ -66,9 +66,41 @@ def gains_for_omega_zeta(k1: float, w0: float, zeta: float) -> tuple[float, floa
     return w0**2 / k1, 2.0 * zeta * w0 / k1
 
 
-def _law_to_uv(v: np.ndarray) -> np.ndarray:
-    vf, vb = vs_vd_to_vf_vb(v[0], v[1])
-    return np.array([vf, vb])
+def _nonzeros(m: np.ndarray) -> tuple[tuple[tuple[int, float], ...], ...]:
+    """Each row of m as its nonzero (column, value) pairs."""
+    return tuple(tuple((j, float(c)) for j, c in enumerate(row) if c != 0.0)
+                 for row in np.asarray(m, dtype=float))
+
+
+def _dot(row: tuple[tuple[int, float], ...], x: list[float]) -> float:
+    s = 0.0
+    for j, c in row:
+        s += c * x[j]
+    return s
+
+
+class _FloatLaw:
+    """A :class:`LinearLaw`'s matrices as the nonzero terms of their rows.
+
+    One step of the law on Python floats: on the 2 x 10 matrices of the
+    report's controllers numpy's per-call cost outweighs the arithmetic many
+    times over (the rig bridge answers at 500 Hz). Same grouping as the
+    matrix form, (D w + v0) + C z and A z + B w; the sums differ from BLAS's
+    only in rounding order (about 1e-15 V).
+    """
+
+    def __init__(self, law: LinearLaw):
+        self.law = law
+        self.a, self.b = _nonzeros(law.A), _nonzeros(law.B)
+        self.c, self.d = _nonzeros(law.C), _nonzeros(law.D)
+        self.v0 = [float(v) for v in law.v0]
+
+    def step(self, w: list[float], z: list[float]) -> tuple[float, float, list[float]]:
+        """(Vs, Vd, z+) for w = [meas (6); r (4)] and the state z (nz,)."""
+        vs = (_dot(self.d[0], w) + self.v0[0]) + _dot(self.c[0], z)
+        vd = (_dot(self.d[1], w) + self.v0[1]) + _dot(self.c[1], z)
+        return vs, vd, [_dot(ra, z) + _dot(rb, w) for ra, rb in zip(self.a, self.b,
+                                                                     strict=True)]
 
 
 class _LinearController:
@@ -83,10 +115,11 @@ class _LinearController:
         self.law = replace(law, ref_shape=shape_reference, ref_env=self.envelope.as_vector(),
                            v_limits=(design.v_min, design.v_max))
         self._hold = OutputHold(design.Vs0, design.v_min, design.v_max)
+        self._float = _FloatLaw(self.law)
         self.reset()
 
     def reset(self) -> None:
-        self._z = np.zeros(self.law.A.shape[0])
+        self._z = [0.0] * self.law.A.shape[0]
         self._hold.reset()
 
     def linear_law(self) -> LinearLaw:
@@ -96,12 +129,12 @@ class _LinearController:
         x_hat, r = np.asarray(x_hat, dtype=float), np.asarray(r, dtype=float)
         if not sample_ok(x_hat, r):
             return self._hold.bad(t)  # no integrator update on a bad sample
-        w = np.concatenate([x_hat, shape_reference(r, x_hat, self.law.ref_env)])
-        v = self.law.D @ w + self.law.v0
-        if self._z.size:
-            v = v + self.law.C @ self._z
-            self._z = self.law.A @ self._z + self.law.B @ w
-        return self._hold.good(t, _law_to_uv(v))
+        law = self._float
+        if law.law is not self.law:  # replaced since (mpc.envelope.unshaped)
+            law = self._float = _FloatLaw(self.law)
+        w = x_hat.tolist() + shape_reference(r, x_hat, self.law.ref_env).tolist()
+        vs, vd, self._z = law.step(w, self._z)
+        return self._hold.good(t, vs_vd_to_vf_vb(vs, vd))
 
     def vs_vd(self, x_hat: np.ndarray, r: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
         """[Vs, Vd] for a state, reference and controller state (no side effects)."""

@@ -155,6 +155,8 @@ def shape_reference(r, meas, env):
     """
     if isinstance(env, Envelope):
         env = env.as_vector()
+    if _float_arrays(r, meas, env):
+        return _shape_floats(r.tolist(), meas.tolist(), env.tolist())
     p_max, e_min, e_max, e_dot_max, e_gain, step, e_step = (env[i] for i in range(N_ENV))
     e, lam = meas[Meas.E], meas[Meas.LAMBDA]
     p_s = _clip(r[Ref.P], -p_max, p_max)
@@ -177,6 +179,51 @@ def shape_reference(r, meas, env):
     out[Ref.P], out[Ref.E_DOT] = p_s, e_dot_s
     out[Ref.E] = e_c if abs(d_e) <= e_step else e_s
     out[Ref.LAMBDA] = r[Ref.LAMBDA] if abs(d_lam) <= step else lam_s
+    return out
+
+
+def _float_arrays(r, meas, env) -> bool:
+    t = np.ndarray
+    return (type(r) is t and type(meas) is t and type(env) is t and r.ndim == meas.ndim
+            == env.ndim == 1 and r.dtype == meas.dtype == env.dtype == np.float64)
+
+
+def _shape_floats(r: list, meas: list, env: list) -> np.ndarray:
+    """:func:`shape_reference` on Python floats, for the controllers' steps (the rig
+    bridge runs them at 500 Hz), where numpy scalars and the symbolic checks cost more
+    than the law. The same operations in the same order, bit for bit: each builtin
+    ``max(a, b)`` is written ``b if b > a else a`` and ``min(a, b)`` ``b if b < a else
+    a``, which is what the builtins do (NaN and signed zeros included)."""
+    p_max, e_min, e_max, e_dot_max, e_gain, step, e_step = env[:N_ENV]
+    e, lam = meas[Meas.E], meas[Meas.LAMBDA]
+    out = np.empty(4)
+    a = r[Ref.P]
+    a = -p_max if -p_max > a else a
+    out[Ref.P] = p_max if p_max < a else a
+    e_c = r[Ref.E]
+    e_c = e_min if e_min > e_c else e_c
+    e_c = e_max if e_max < e_c else e_c
+    d_e = e_c - e
+    if abs(d_e) <= e_step:
+        out[Ref.E] = e_c
+    else:
+        a = -e_step if -e_step > d_e else d_e
+        out[Ref.E] = e + (e_step if e_step < a else a)
+    a = e_gain * (e_max - e)
+    hi = a if a < e_dot_max else e_dot_max
+    hi = -e_dot_max if -e_dot_max > hi else hi
+    a = e_gain * (e_min - e)
+    lo = a if a > -e_dot_max else -e_dot_max
+    lo = e_dot_max if e_dot_max < lo else lo
+    a = r[Ref.E_DOT]
+    a = lo if lo > a else a
+    out[Ref.E_DOT] = hi if hi < a else a
+    d_lam = r[Ref.LAMBDA] - lam
+    if abs(d_lam) <= step:
+        out[Ref.LAMBDA] = r[Ref.LAMBDA]
+    else:
+        a = -step if -step > d_lam else d_lam
+        out[Ref.LAMBDA] = lam + (step if step < a else a)
     return out
 
 
