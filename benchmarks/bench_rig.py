@@ -46,7 +46,7 @@ def echo_loop(port: int, idle_s: float = 1.0) -> None:
     while True:
         try:
             data, addr, k_ns = net.recv_stamped(sock)
-        except TimeoutError:
+        except BlockingIOError:  # the socket's timeout
             if last is not None and time.monotonic() - last > idle_s:
                 break
             continue

@@ -34,7 +34,7 @@ from hw.params import RigParams
 from hw.references import Ref
 from hw.sim import Meas
 from mpc.design import MODE_STATES, Mode, MpcConfig, build
-from mpc.envelope import envelope_of, shape_reference
+from mpc.envelope import envelope_of, shape_floats
 from mpc.guard import sample_ok
 from mpc.qp import MAX_ITER, SOLVED, SOLVED_INACCURATE, CondensedQp
 
@@ -137,10 +137,17 @@ class MpcController:
         self._idx = [int(s) for s in MODE_STATES[self.cfg.mode]]  # State == Meas order
         self._trk = list(self.pred.tracked)
         self._ch = list(self.pred.ref_channels)
-        self._travel_ch = np.array([c == Ref.LAMBDA for c in self._ch])
+        # per integrator: (its tracked state in z, its reference channel, a travel channel?)
+        self._integrators = [(int(j), int(c), bool(c == Ref.LAMBDA))
+                             for j, c in zip(self._trk, self._ch, strict=True)]
         self._t_blocks = np.array(self.cfg.block_times())  # block starts and the end, s
         lay = self.qp.layout
         self._soft = self.qp.soft_rows
+        soft = np.asarray(self._soft)
+        # consecutive rows (the layout's): a slice reads them without a gather
+        self._soft_rows = (slice(int(soft[0]), int(soft[-1]) + 1)
+                           if soft.size and np.array_equal(soft, np.arange(soft[0], soft[-1] + 1))
+                           else soft)
         self._nc = lay.nc
         self._pi = np.zeros(lay.n_pi)
         self.envelope = envelope_of(design)
@@ -161,14 +168,29 @@ class MpcController:
         self._log_cause: list[int] = []
         self.last_source = Source.QP
         self._cold = True
+        self._pending = None  # the integrator update of the last answer, not yet done
 
     def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
+        u = self.answer(t, x_hat, r)
+        self.settle()
+        return u
+
+    def answer(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The motor command [Vf, Vb] of a step, leaving its integrator update pending.
+
+        :meth:`step` is ``answer`` then :meth:`settle`. A real-time loop sends the
+        answer first and settles in the slack of its period; an answer settles the
+        previous one first, so the commands are the same either way.
+        """
+        if self._pending is not None:
+            self.settle()
         t0 = time.perf_counter()
         c0 = time.thread_time()
         iters, cause = 0, Cause.NONE
         try:
             v, src, cause, iters = self._step(t, x_hat, r)
         except Exception:  # noqa: BLE001 - the real-time step must not raise
+            self._pending = None
             v, src, cause = self._safe_input(), Source.HOVER, Cause.EXCEPTION
         self._log_t.append(time.perf_counter() - t0)
         self._log_cpu.append(time.thread_time() - c0)
@@ -178,25 +200,46 @@ class MpcController:
         self.last_source = src
         return v
 
+    def settle(self) -> None:
+        """The pending part of the last answer: conditional integration (anti-windup).
+
+        The integrators hold while the first move sits on a motor clamp or a soft
+        limit binds in the plan; otherwise eq. (20) by forward Euler. Never raises.
+        """
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        x, r_t, r, r_in, v = pending
+        try:
+            if not (self._on_clamp(v) or self._soft_active()):
+                self.gamma = self._integrate(x, r_t, r, r_in)
+        except Exception:  # noqa: BLE001 - real-time code: the integrators hold
+            pass
+
     # -- internals -----------------------------------------------------------------
-    def _deviation(self, x_hat, r):
-        pr = self.pred
-        r_t = np.asarray(r, float)[self._ch].copy()
+    def _deviation(self, xs: list, rs: list):
+        """(dz, z_ref, u_ref, r_t, x) for the measurement xs (6) and reference rs (4),
+        lists of floats: dz, z_ref, u_ref arrays, r_t and x lists. Small-vector
+        arithmetic on floats (the same IEEE operations as numpy's, elementwise);
+        numpy for the product with the target matrix."""
+        pr, nc = self.pred, self._nc
+        r_t = [rs[c] for c in self._ch]
         if self.cfg.mode == Mode.PITCH_ERATE:
             # a pitch reference beyond the soft limit is not a steady state the
             # MPC may aim for: aim at the limit (reference governor)
             r_t[0] = min(max(r_t[0], -self.cfg.p_max), self.cfg.p_max)
-        ref = pr.target @ r_t
-        z_ref, u_ref = ref[:self._nc], ref[self._nc:]
-        x = np.asarray(x_hat, float)[self._idx]
-        dz = np.concatenate([x - z_ref[:pr.nx], self.gamma])
+        ref = pr.target @ np.array(r_t)
+        z_ref, u_ref = ref[:nc], ref[nc:]
+        zl = ref.tolist()
+        x = [xs[i] for i in self._idx]
+        dz = np.array([x[i] - zl[i] for i in range(pr.nx)] + self.gamma.tolist())
         return dz, z_ref, u_ref, r_t, x
 
-    def _fill(self, dz, z_ref, u_ref, x_hat) -> np.ndarray:
+    def _fill(self, dz, z_ref, u_ref, xs: list) -> np.ndarray:
         """The QP's parameter vector (see :mod:`mpc.qp`), in a reused buffer."""
         pr, lay, pi = self.pred, self.qp.layout, self._pi
         pi[:self._nc] = dz
-        pi[lay.pi_e0] = float(x_hat[Meas.E]) + pr.e_offset  # true elevation
+        pi[lay.pi_e0] = xs[Meas.E] + pr.e_offset  # true elevation
         pi[lay.pi_edot] = z_ref[pr.e_dot_index]
         pi[lay.pi_pref] = z_ref[pr.p_index]
         pi[lay.pi_uref:lay.pi_uref + 2] = u_ref
@@ -209,14 +252,10 @@ class MpcController:
         if not sample_ok(x_hat, r):
             # never feed garbage to the solver (it would poison the warm start)
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
-        r_in = r
-        r = shape_reference(r_in, x_hat, self._env)
-        # the travel carrot keeps the travel error at its bound while the rig is on
-        # its way: integrating it would wind the travel integrator up (a clipped
-        # pitch or rate reference is a reachable target and is integrated as usual)
-        carrot = (r[self._ch] != r_in[self._ch]) & self._travel_ch
-        dz, z_ref, u_ref, r_t, x = self._deviation(x_hat, r)
-        pi = self._fill(dz, z_ref, u_ref, x_hat)
+        xs, r_in = x_hat.tolist(), r.tolist()
+        r = shape_floats(r_in, xs, np.asarray(self._env, dtype=float).tolist())
+        dz, z_ref, u_ref, r_t, x = self._deviation(xs, r)
+        pi = self._fill(dz, z_ref, u_ref, xs)
         if self._cold:
             self.qp.warm_start_unconstrained(dz)
             self._cold = False
@@ -243,11 +282,23 @@ class MpcController:
         v = self._to_motors(u)
         if not math.isfinite(float(v[0] + v[1])):
             return (*self._plan_or_hover(t), Cause.NONFINITE, self.qp.iters)
-        # conditional integration (anti-windup), eq. (20) by forward Euler otherwise
-        frozen = src != Source.QP or self._on_clamp(v) or self._soft_active()
-        if not frozen:
-            self.gamma = self.gamma + np.where(carrot, 0.0, self.dt * (x[self._trk] - r_t))
+        # conditional integration (anti-windup) in settle(): never on a fallback, and
+        # not while a limit binds (it reads this solve's multipliers: before the next)
+        if src == Source.QP:
+            self._pending = (x, r_t, r, r_in, (float(v[0]), float(v[1])))
         return v, src, cause, self.qp.iters
+
+    def _integrate(self, x: list, r_t: list, r: list, r_in: list) -> np.ndarray:
+        """gamma + dt (x_tracked - r_t), eq. (20) by forward Euler, on Python floats.
+
+        The travel carrot keeps the travel error at its bound while the rig is on
+        its way: integrating it would wind the travel integrator up, so a travel
+        channel whose reference the envelope moved adds 0 (a clipped pitch or rate
+        reference is a reachable target and is integrated as usual).
+        """
+        g, dt = self.gamma.tolist(), self.dt
+        return np.array([g[i] + (0.0 if travel and r[ch] != r_in[ch] else dt * (x[j] - r_t[i]))
+                         for i, (j, ch, travel) in enumerate(self._integrators)])
 
     def _to_motors(self, u: np.ndarray) -> np.ndarray:
         """[Vs_tilde, Vd] -> clamped [Vf, Vb]; remembers the applied [Vs_tilde, Vd]."""
@@ -279,7 +330,7 @@ class MpcController:
         """A soft limit binding anywhere in the plan (its multiplier is nonzero)."""
         if self._soft.size == 0:
             return False
-        y = self.qp.y[self._soft]
+        y = self.qp.y[self._soft_rows]
         return float(y @ y) > 1e-4  # some |multiplier| above ~1e-2
 
     def _plan_block(self, t: float) -> int:
@@ -317,8 +368,10 @@ class MpcController:
     def first_move(self, x_hat: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(QP first move, lifted-LQR move), both [Vs_tilde, Vd], for the current
         integrator state, without applying anything (for tests and benchmarks)."""
-        dz, z_ref, u_ref, _, _ = self._deviation(x_hat, r)
-        self.qp.solve(self._fill(dz, z_ref, u_ref, x_hat))
+        self.settle()  # the last answer's integration reads the solve this one replaces
+        xs = np.asarray(x_hat, float).tolist()
+        dz, z_ref, u_ref, _, _ = self._deviation(xs, np.asarray(r, float).tolist())
+        self.qp.solve(self._fill(dz, z_ref, u_ref, xs))
         return self.qp.inputs(dz)[0] + u_ref, u_ref - self.pred.K @ dz
 
 

@@ -156,7 +156,7 @@ def shape_reference(r, meas, env):
     if isinstance(env, Envelope):
         env = env.as_vector()
     if _float_arrays(r, meas, env):
-        return _shape_floats(r.tolist(), meas.tolist(), env.tolist())
+        return np.array(shape_floats(r.tolist(), meas.tolist(), env.tolist()))
     p_max, e_min, e_max, e_dot_max, e_gain, step, e_step = (env[i] for i in range(N_ENV))
     e, lam = meas[Meas.E], meas[Meas.LAMBDA]
     p_s = _clip(r[Ref.P], -p_max, p_max)
@@ -188,15 +188,18 @@ def _float_arrays(r, meas, env) -> bool:
             == env.ndim == 1 and r.dtype == meas.dtype == env.dtype == np.float64)
 
 
-def _shape_floats(r: list, meas: list, env: list) -> np.ndarray:
-    """:func:`shape_reference` on Python floats, for the controllers' steps (the rig
-    bridge runs them at 500 Hz), where numpy scalars and the symbolic checks cost more
-    than the law. The same operations in the same order, bit for bit: each builtin
-    ``max(a, b)`` is written ``b if b > a else a`` and ``min(a, b)`` ``b if b < a else
-    a``, which is what the builtins do (NaN and signed zeros included)."""
+def shape_floats(r: list, meas: list, env: list) -> list:
+    """:func:`shape_reference` on lists of Python floats (r 4, meas 6, env 7), a list.
+
+    For the controllers' steps (the rig bridge runs them at 500 Hz), where
+    numpy scalars and the symbolic checks cost more than the law. The same
+    operations in the same order, bit for bit: each builtin ``max(a, b)`` is
+    written ``b if b > a else a`` and ``min(a, b)`` ``b if b < a else a``,
+    which is what the builtins do (NaN and signed zeros included).
+    """
     p_max, e_min, e_max, e_dot_max, e_gain, step, e_step = env[:N_ENV]
     e, lam = meas[Meas.E], meas[Meas.LAMBDA]
-    out = np.empty(4)
+    out = [0.0] * 4
     a = r[Ref.P]
     a = -p_max if -p_max > a else a
     out[Ref.P] = p_max if p_max < a else a

@@ -206,6 +206,7 @@ class CondensedQp:
         for j in range(2 * self.layout.n_blocks, n):
             p[j, j] = 1e-3 / self.cfg.soft_weight**2
         self.solver = osqp.OSQP()
+        self._qlu = (self.q0.copy(), np.empty_like(self.l0), np.empty_like(self.u0))
         pi0 = np.zeros(self.layout.n_pi)
         q, lo, hi = self.vectors(pi0)
         self.solver.setup(sp.triu(sp.csc_matrix(p), format="csc"), q,
@@ -221,12 +222,17 @@ class CondensedQp:
         self.status = SOLVED
 
     def vectors(self, pi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, l, u) of the QP for parameter vector ``pi`` (n_pi,)."""
-        nc = self.layout.nc
-        q = self.q0.copy()
-        q[:2 * self.layout.n_blocks] = self.F @ pi[:nc]
-        lo = np.maximum(self.l0 + self.Gl @ pi, -INF)
-        hi = np.minimum(self.u0 + self.Gu @ pi, INF)
+        """(q, l, u) of the QP for parameter vector ``pi`` (n_pi,).
+
+        Written into buffers of this QP, reused by the next call (OSQP copies
+        what it is given): a step allocates nothing here.
+        """
+        q, lo, hi = self._qlu
+        np.matmul(self.F, pi[:self.layout.nc], out=q[:2 * self.layout.n_blocks])
+        np.matmul(self.Gl, pi, out=lo)
+        np.maximum(np.add(self.l0, lo, out=lo), -INF, out=lo)
+        np.matmul(self.Gu, pi, out=hi)
+        np.minimum(np.add(self.u0, hi, out=hi), INF, out=hi)
         return q, lo, hi
 
     def solve(self, pi: np.ndarray) -> int:

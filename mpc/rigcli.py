@@ -57,12 +57,12 @@ def _mpc(design: hparams.RigParams) -> server.Stage:
     ctrl = MpcController(design, MpcConfig())
 
     def step(t, x_hat, r):
-        u = ctrl.step(t, x_hat, r)
+        u = ctrl.answer(t, x_hat, r)  # its integrators settle after the send
         # the MPC's own LQR/hover answers mean its QP and plan failed: the chain's
         # next stage takes over, and the server counts it
         return None if ctrl.last_source in (Source.LQR, Source.HOVER) else u
 
-    return server.Stage("mpc", step, ctrl.reset)
+    return server.Stage("mpc", step, ctrl.reset, ctrl.settle)
 
 
 #: name -> the chain's controllers, best first (the server appends hover and zero).

@@ -16,6 +16,7 @@ import time
 from hw.errors import ConfigError
 
 _TS = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec
+_TIMEVAL = struct.Struct("@ll")  # struct timeval: tv_sec, tv_usec
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; asm-generic/socket.h), which the
 #: socket module does not export; None elsewhere (no kernel stamps).
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
@@ -29,6 +30,8 @@ def open_udp(host: str = "127.0.0.1", port: int = 0, *, timeout: float | None = 
     """A UDP socket bound to (host, port) with kernel time stamps on receive.
 
     port 0 picks a free port (read it from ``sock.getsockname()[1]``).
+    ``timeout`` (s): a receive that waits longer raises BlockingIOError (the
+    kernel's SO_RCVTIMEO on a blocking socket); None: receives block.
     Raises ConfigError when the address cannot be bound.
     """
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -40,12 +43,24 @@ def open_udp(host: str = "127.0.0.1", port: int = 0, *, timeout: float | None = 
     except OSError as exc:
         s.close()
         raise ConfigError(f"cannot bind UDP {host}:{port} ({exc.strerror or exc})") from None
-    s.settimeout(timeout)
+    if timeout is None:
+        s.settimeout(None)
+    else:
+        # the receive timeout kept in the kernel (SO_RCVTIMEO) on a blocking socket: a
+        # wait is then the one recvmsg call, not Python's poll() before each recvmsg;
+        # a timed-out receive raises BlockingIOError (EAGAIN)
+        sec = int(timeout)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                     _TIMEVAL.pack(sec, int(round((timeout - sec) * 1e6))))
     return s
 
 
 def recv_stamped(sock: socket.socket, size: int = 2048):
-    """(data, addr, kernel arrival time in ns CLOCK_REALTIME or 0); raises on timeout."""
+    """(data, addr, kernel arrival time in ns CLOCK_REALTIME or 0).
+
+    Raises BlockingIOError when nothing arrived within the socket's timeout
+    (:func:`open_udp`), or at once on a non-blocking socket.
+    """
     data, anc, _flags, addr = sock.recvmsg(size, _ANC)
     for level, kind, raw in anc:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:

@@ -105,12 +105,16 @@ class Stage:
 
     ``step(t, x_hat, r) -> [Vf, Vb]`` (V; None or non-finite = failed);
     x_hat (6,) in the encoder coordinates of :class:`hw.sim.Meas`, r (4,).
-    ``reset()`` starts it from its initial state (a new run).
+    ``reset()`` starts it from its initial state (a new run). ``settle()``,
+    called after the answer is sent, does the part of the stage's step that
+    the answer does not wait for (a step settles the previous one itself if
+    it was not called).
     """
 
     name: str
     step: Callable[[float, np.ndarray, np.ndarray], object]
     reset: Callable[[], None] | None = None
+    settle: Callable[[], None] | None = None
 
 
 def last_resort(params: RigParams) -> list[Stage]:
@@ -340,12 +344,13 @@ class Server:
         thread_ns = time.thread_time_ns
         rt = net.realtime_ns
         names = [s.name for s in self.chain]
+        settles = [s.settle for s in self.chain]
         log = self.log
         no_imu = (math.nan,) * 6
         while not self._stop.is_set():
             try:
                 data, addr, k_ns = recv(sock)
-            except TimeoutError:
+            except BlockingIOError:  # the socket's timeout: nothing arrived
                 now = perf()
                 if first_rx and not silent and now - last_rx > wd_ns:
                     silent = True
@@ -437,6 +442,11 @@ class Server:
                 st.not_armed += not flags & _ARMED
             else:
                 st.levels[names[level]] += 1
+                if settles[level] is not None:
+                    try:
+                        settles[level]()
+                    except Exception:  # noqa: BLE001 - real-time code never raises
+                        st.stage_failures[names[level]] += 1
             if flags & _MISSED:
                 st.rig_missed += 1
             wd = flags & _WATCHDOG
