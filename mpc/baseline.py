@@ -31,7 +31,7 @@ from hw.model import vs_vd_to_vf_vb
 from hw.params import RigParams
 from hw.references import Ref
 from hw.sim import PLANT_DT, LinearLaw, Meas
-from mpc.envelope import envelope_of, shape_reference
+from mpc.envelope import envelope_of, shape_floats, shape_reference
 from mpc.guard import OutputHold, sample_ok
 
 #: Weights of the report, section 3.2 and 3.3.
@@ -86,7 +86,8 @@ class _FloatLaw:
     report's controllers numpy's per-call cost outweighs the arithmetic many
     times over (the rig bridge answers at 500 Hz). Same grouping as the
     matrix form, (D w + v0) + C z and A z + B w; the sums differ from BLAS's
-    only in rounding order (about 1e-15 V).
+    only in rounding order (about 1e-15 V). The envelope vector is read here
+    once: a law is replaced, not changed (:func:`mpc.envelope.unshaped`).
     """
 
     def __init__(self, law: LinearLaw):
@@ -94,6 +95,7 @@ class _FloatLaw:
         self.a, self.b = _nonzeros(law.A), _nonzeros(law.B)
         self.c, self.d = _nonzeros(law.C), _nonzeros(law.D)
         self.v0 = [float(v) for v in law.v0]
+        self.env = None if law.ref_env is None else np.asarray(law.ref_env, float).tolist()
 
     def step(self, w: list[float], z: list[float]) -> tuple[float, float, list[float]]:
         """(Vs, Vd, z+) for w = [meas (6); r (4)] and the state z (nz,)."""
@@ -132,7 +134,8 @@ class _LinearController:
         law = self._float
         if law.law is not self.law:  # replaced since (mpc.envelope.unshaped)
             law = self._float = _FloatLaw(self.law)
-        w = x_hat.tolist() + shape_reference(r, x_hat, self.law.ref_env).tolist()
+        xs = x_hat.tolist()
+        w = xs + shape_floats(r.tolist(), xs, law.env)
         vs, vd, self._z = law.step(w, self._z)
         return self._hold.good(t, vs_vd_to_vf_vb(vs, vd))
 

@@ -212,6 +212,7 @@ def unpack_answer(data: bytes) -> tuple[int, int, float, float] | None:
 F_SEQ, F_FLAGS, F_T = 3, 4, 5
 F_MEAS, F_IMU, F_REF = slice(6, 12), slice(12, 18), slice(18, 22)
 _F_NUM = slice(5, 22)  # t, meas, imu, ref: the floats
+_F_FIELDS = slice(6, 22)  # meas, imu, ref
 #: The bound every meas/imu/ref field is within when none needs its own check.
 _MAX_FIELD = min(MAX_ANGLE, MAX_RATE, MAX_ACC)
 
@@ -244,7 +245,8 @@ def unpack_measurement(data: bytes) -> tuple | int:
                 return Reject.NONFINITE
     if not 0.0 <= f[0] <= MAX_TIME:
         return Reject.RANGE
-    if max(map(abs, f[1:])) > _MAX_FIELD and (
+    g = v[_F_FIELDS]  # all finite now: max and min are exact
+    if (max(g) > _MAX_FIELD or min(g) < -_MAX_FIELD) and (
             max(abs(f[1]), abs(f[3]), abs(f[5]), abs(f[13]), abs(f[15]), abs(f[16]))
             > MAX_ANGLE
             or max(abs(f[2]), abs(f[4]), abs(f[6]), abs(f[7]), abs(f[8]), abs(f[9]),
