@@ -7,8 +7,10 @@ run: a plain receive-and-echo loop on the same kind of socket (hw.rig.net),
 fed by the same stand-in rig at 500 Hz, timed the same way. Each phase is a
 real ``heli-rig`` process pair on loopback; all ask for SCHED_FIFO (``--rt``)
 and, on a machine with two CPUs, the stand-in runs on CPU 0, the server (or
-the echo loop) on CPU 1.
-Prints each figure, the echo's and their ratio; exit 1 when a target is missed.
+the echo loop) on CPU 1. The generated C controllers (``lqri-c``, ``mpc-c``)
+are flown the same way and printed as extra lines, without targets.
+Prints each figure, the echo's and their ratio, and the machine's load
+average; exit 1 when a target is missed.
 
     .venv/bin/python benchmarks/bench_rig.py [SECONDS]
 """
@@ -30,6 +32,7 @@ from mpc.rigflight import fly, free_port, run_sim
 
 SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1] != "--echo" else 10.0
 TARGETS = {"lqri": (200.0, 1000.0), "mpc": (400.0, None)}  # us: median, p99
+EXTRA = ("lqri-c", "mpc-c")  # printed beside, no target
 PIN = (os.cpu_count() or 1) >= 2
 SIM_CPU = ["--cpu", "0"] if PIN else []
 SERVER_CPU = ["--cpu", "1"] if PIN else []
@@ -68,30 +71,50 @@ def echo_phase(folder: Path) -> np.ndarray:
     return np.array(json.loads(out))
 
 
+def _flight(folder: Path, ctrl: str):
+    f = fly(folder, ctrl, SECONDS, sim_args=["--rt", *SIM_CPU], serve_args=["--rt", *SERVER_CPU])
+    return f.session["lat_us"], f.serve
+
+
 def main() -> int:
+    load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         echo = echo_phase(tmp / "echo")
-        runs = {}
-        for ctrl in TARGETS:
-            f = fly(tmp / ctrl, ctrl, SECONDS, sim_args=["--rt", *SIM_CPU],
-                    serve_args=["--rt", *SERVER_CPU])
-            runs[ctrl] = (f.session["lat_us"], f.serve)
+        runs = {ctrl: _flight(tmp / ctrl, ctrl) for ctrl in TARGETS}
+        extra = {}
+        for ctrl in EXTRA:
+            try:
+                extra[ctrl] = _flight(tmp / ctrl, ctrl)
+            except RuntimeError as exc:  # no C compiler, or the build failed
+                extra[ctrl] = str(exc).splitlines()[0] if str(exc) else "did not start"
+    load1 = os.getloadavg()
     e_med, e_p99 = np.median(echo), np.percentile(echo, 99)
-    print(f"bench_rig: {SECONDS:.0f} s at 500 Hz per phase, loopback, stand-in rig as client")
+    print(f"bench_rig: {SECONDS:.0f} s at 500 Hz per phase, loopback, stand-in rig as client; "
+          f"load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end")
     print(f"  echo loop      : {echo.size} datagrams, median {e_med:6.0f} us, "
           f"p99 {e_p99:6.0f} us, max {echo.max():7.0f} us")
+
+    def line(ctrl, lat, st):
+        med, p99 = np.median(lat), np.percentile(lat, 99)
+        return (med, p99, f"  server {ctrl:7s}: {lat.size} answers,   median {med:6.0f} us, "
+                          f"p99 {p99:6.0f} us, max {lat.max():7.0f} us; {med / e_med:4.1f}x / "
+                          f"{p99 / e_p99:4.1f}x the echo; late {st['late']} "
+                          f"{st['late_causes']}")
+
     ok = True
     for ctrl, (lat, st) in runs.items():
-        med, p99 = np.median(lat), np.percentile(lat, 99)
+        med, p99, text = line(ctrl, lat, st)
         t_med, t_p99 = TARGETS[ctrl]
         hit = med <= t_med and (t_p99 is None or p99 <= t_p99)
         ok &= bool(hit)
         goal = f"median <= {t_med:.0f}" + (f", p99 <= {t_p99:.0f}" if t_p99 else "")
-        print(f"  server {ctrl:7s}: {lat.size} answers,   median {med:6.0f} us, p99 {p99:6.0f} "
-              f"us, max {lat.max():7.0f} us; {med / e_med:4.1f}x / {p99 / e_p99:4.1f}x the "
-              f"echo; late {st['late']} {st['late_causes']}; target {goal} us: "
-              f"{'met' if hit else 'MISSED'} ({st['scheduler']})")
+        print(f"{text}; target {goal} us: {'met' if hit else 'MISSED'} ({st['scheduler']})")
+    for ctrl, res in extra.items():
+        if isinstance(res, str):
+            print(f"  server {ctrl:7s}: not flown ({res})")
+        else:
+            print(f"{line(ctrl, *res)[2]}; no target (the C step)")
     return 0 if ok else 1
 
 

@@ -152,3 +152,13 @@ def test_a_forward_jump_longer_than_the_memory_is_counted_but_not_remembered():
                                                     for i in range(pk.SEQ_MEMORY + 1)])
     assert out[:2] == [0, 1] and not any(out[2:])
     assert tr.observe(pk.seq_add(TOP, 1)) == pk.SeqTracker.STALE  # forgotten
+
+
+def test_finite_fields_whose_sum_overflows_are_out_of_range_not_nonfinite():
+    # the finiteness check sums the floats first; 2 x 1e308 overflows that sum although
+    # every field is finite: the datagram is then rejected for its range
+    data = _meas(meas=[1e308, 0, 1e308, 0, 0, 0])
+    assert pk.unpack_measurement(data) == pk.Reject.RANGE
+    good = _meas()
+    fields = pk.unpack_measurement(good)
+    assert isinstance(fields, tuple) and fields[pk.F_SEQ] == pk.decode(good).seq

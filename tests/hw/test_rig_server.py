@@ -200,3 +200,25 @@ def test_stall_intervals_overlap():
     assert not stalls.inside(200, 500, st)  # touching the ends is not overlapping
     assert not stalls.inside(950, 990, st) and stalls.inside(950, 990, st, slack_ns=60)
     assert not stalls.inside(0, 10, [])
+
+
+def test_a_stage_settles_after_its_answer_is_sent():
+    # settle() waits until the client holds the answer: were it called before the send,
+    # the answer would never come and the client's 2 s timeout would fail the test
+    got = threading.Event()
+    settled = []
+
+    def settle():
+        settled.append(got.wait(5.0))
+
+    chain = [server.Stage("c", Counting(), settle=settle)] + server.last_resort(PLANT)
+    srv, th, cli = _start(chain)
+    for seq in range(3):
+        _send(cli, srv, seq)
+        assert _answer(cli)[0] == seq
+        got.set()
+        while len(settled) <= seq:  # the loop settles in its own thread
+            threading.Event().wait(0.001)
+        got.clear()
+    _stop(srv, th)
+    assert settled == [True, True, True]

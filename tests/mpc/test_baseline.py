@@ -103,3 +103,25 @@ def test_integral_action_removes_kf_error(report):
     assert abs(lqri["e_dot"][-1]) < 1e-3
     assert lqri["e"][0] - lqri["e"][-1] < 0.15
     assert abs(lqri["p"][-1] - P_STEP) < 0.01
+
+
+@pytest.mark.parametrize("cls", [baseline.PDPitch, baseline.LQR, baseline.LQRI])
+def test_step_runs_the_linear_law_of_its_matrices(report, cls):
+    # step() works the law on floats, row by row; the matrix form of the same
+    # LinearLaw (and of its shaping) gives the same voltages up to rounding order
+    # (1e-12 V: a thousand times the sums' rounding at these magnitudes)
+    from hw.model import vs_vd_to_vf_vb
+    from mpc.envelope import shape_reference
+
+    ctrl = cls(report)
+    law = ctrl.law
+    z = np.zeros(law.A.shape[0])
+    rng = np.random.default_rng(2)
+    for k in range(300):
+        x = rng.normal(0, [0.05, 0.1, 0.05, 0.1, 0.2, 0.1])
+        r = rng.normal(0, [0.1, 0.1, 0.5, 0.1])
+        w = np.concatenate([x, shape_reference(r, x, law.ref_env)])
+        vs, vd = law.D @ w + law.v0 + law.C @ z
+        z = law.A @ z + law.B @ w
+        want = np.clip(vs_vd_to_vf_vb(vs, vd), report.v_min, report.v_max)
+        np.testing.assert_allclose(ctrl.step(0.002 * k, x, r), want, rtol=0, atol=1e-12)

@@ -15,7 +15,7 @@ from hw.references import Ref
 from hw.sim import Meas, RunConfig, run
 from mpc.baseline import LQR, LQRI, PDPitch
 from mpc.controller import Cause, MpcController
-from mpc.envelope import E_DOT_MAX, N_ENV, envelope_of, pitch_limit, shape_reference
+from mpc.envelope import E_DOT_MAX, N_ENV, OPEN, envelope_of, pitch_limit, shape_reference
 from mpc.travel import TravelLQR, travel_mpc
 
 PLANT = preset("report_2019")
@@ -162,3 +162,22 @@ def test_a_plan_beyond_the_stops_falls_back():
     c = travel_mpc(PLANT)
     run(PLANT, c, cfg)
     assert not np.any(c.stats().cause == Cause.DIVERGED)
+
+
+def test_float_path_shapes_bit_for_bit_as_the_generic_one():
+    # shape_reference on float64 arrays runs shape_floats (plain floats, the builtins'
+    # min/max written out); lists of numpy scalars take the generic path: the two must
+    # agree bit for bit, NaN, infinities and signed zeros included
+    rng = np.random.default_rng(5)
+    for env in (ENV.as_vector(), OPEN.as_vector()):
+        for k in range(3000):
+            r = rng.normal(0, [0.5, 0.5, 3.0, 0.5]) * rng.choice([0.01, 1.0, 10.0], 4)
+            m = rng.normal(0, 1.0, 6) * rng.choice([0.01, 1.0, 10.0], 6)
+            if k % 7 == 0:
+                r[k % 4] = (np.nan, np.inf, -np.inf, -0.0)[k % 4]
+            if k % 11 == 0:
+                m[Meas.E if k % 2 else Meas.LAMBDA] = (np.nan, np.inf)[k % 2]
+            fast = shape_reference(r, m, env)
+            with np.errstate(invalid="ignore"):
+                generic = np.array(shape_reference(list(r), list(m), list(env)), dtype=float)
+            assert fast.tobytes() == generic.tobytes(), (r, m)

@@ -133,3 +133,32 @@ def test_stand_in_without_a_server_holds_its_safe_voltages(tmp_path, capsys):
     np.testing.assert_array_equal(rig["Vf"], 0.25)  # safe from the start: never answered
     assert rig["watchdog"][:9].sum() == 0 and rig["watchdog"][9:].all()
     assert rig.meta["link"]["watchdog_events"] == 1
+
+
+def test_mpc_stage_answers_then_settles_as_the_plain_step():
+    # the server sends the stage's answer, then calls its settle() (the MPC's
+    # integrator update); a step that finds the last one unsettled settles it first.
+    # Either way the commands are those of MpcController.step, to 1e-12 V (the same
+    # arithmetic: identical in practice)
+    from mpc.controller import MpcController
+    from mpc.design import MpcConfig
+
+    design = params.preset("report_2019")
+    stage = rigcli.build_chain("mpc", design)[0]
+    plain = MpcController(design, MpcConfig())
+    rng = np.random.default_rng(3)
+    e0 = -design.e_offset  # encoder elevation of the arm level: in flight
+    x0 = np.array([0.0, 0.0, e0, 0.0, 0.0, 0.0])
+    n_int = 0
+    for k in range(400):
+        t = 0.002 * k
+        x = x0 + rng.normal(0.0, 0.01, 6)
+        r = np.array([0.05 * np.sin(10 * t), 0.05, 0.0, e0])
+        want = plain.step(t, x, r)
+        got = stage.step(t, x, r)
+        if k % 3:  # and every third answer is left for the next step to settle
+            stage.settle()
+        assert got is not None
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        n_int += bool(np.any(plain.gamma))
+    assert n_int > 100  # the integrators did move: their update is what is deferred
