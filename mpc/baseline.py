@@ -32,7 +32,7 @@ from hw.params import RigParams
 from hw.references import Ref
 from hw.sim import PLANT_DT, LinearLaw, Meas
 from mpc.envelope import envelope_of, shape_floats, shape_reference
-from mpc.guard import OutputHold, sample_ok
+from mpc.guard import OutputHold, sample_lists
 
 #: Weights of the report, section 3.2 and 3.3.
 Q_REPORT = np.diag([100.0, 1.0, 40.0])
@@ -128,14 +128,14 @@ class _LinearController:
         return self.law
 
     def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
-        x_hat, r = np.asarray(x_hat, dtype=float), np.asarray(r, dtype=float)
-        if not sample_ok(x_hat, r):
+        good = sample_lists(np.asarray(x_hat, dtype=float), np.asarray(r, dtype=float))
+        if good is None:
             return self._hold.bad(t)  # no integrator update on a bad sample
+        xs, rs = good
         law = self._float
         if law.law is not self.law:  # replaced since (mpc.envelope.unshaped)
             law = self._float = _FloatLaw(self.law)
-        xs = x_hat.tolist()
-        w = xs + shape_floats(r.tolist(), xs, law.env)
+        w = xs + shape_floats(rs, xs, law.env)
         vs, vd, self._z = law.step(w, self._z)
         return self._hold.good(t, vs_vd_to_vf_vb(vs, vd))
 

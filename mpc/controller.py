@@ -35,7 +35,7 @@ from hw.references import Ref
 from hw.sim import Meas
 from mpc.design import MODE_STATES, Mode, MpcConfig, build
 from mpc.envelope import envelope_of, shape_floats
-from mpc.guard import sample_ok
+from mpc.guard import sample_lists
 from mpc.qp import MAX_ITER, SOLVED, SOLVED_INACCURATE, CondensedQp
 
 DEADLINE = 0.002  # s, one loop period
@@ -248,11 +248,11 @@ class MpcController:
 
     def _step(self, t, x_hat, r):
         pr, lay = self.pred, self.qp.layout
-        x_hat, r = np.asarray(x_hat, float), np.asarray(r, float)
-        if not sample_ok(x_hat, r):
+        good = sample_lists(np.asarray(x_hat, float), np.asarray(r, float))
+        if good is None:
             # never feed garbage to the solver (it would poison the warm start)
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
-        xs, r_in = x_hat.tolist(), r.tolist()
+        xs, r_in = good
         r = shape_floats(r_in, xs, np.asarray(self._env, dtype=float).tolist())
         dz, z_ref, u_ref, r_t, x = self._deviation(xs, r)
         pi = self._fill(dz, z_ref, u_ref, xs)

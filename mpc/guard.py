@@ -43,6 +43,24 @@ def sample_ok(x_hat: np.ndarray, r: np.ndarray) -> bool:
     return math.isfinite(float(x_hat @ x_hat + r @ r))
 
 
+def sample_lists(x_hat: np.ndarray, r: np.ndarray) -> tuple[list, list] | None:
+    """x_hat (6,) and r (4,) as lists of floats when the sample is good, else None.
+
+    The rule of :func:`sample_ok`, the sums of squares taken in plain floats in
+    the order of the C port (``heli_shape.c``): a controller's step that works
+    on floats anyway checks its sample without numpy.
+    """
+    if x_hat.shape != (6,) or r.shape != (4,):
+        return None
+    xs, rs = x_hat.tolist(), r.tolist()
+    sx = sr = 0.0
+    for a in xs:
+        sx += a * a
+    for b in rs:
+        sr += b * b
+    return (xs, rs) if math.isfinite(sx + sr) else None
+
+
 class OutputHold:
     """The last good motor command and the fallback for bad samples.
 

@@ -117,3 +117,28 @@ def test_single_bad_state_does_not_poison_the_law(make):
         # one missed integration step moves the output by K_i dt error: below
         # 5e-3 V here (errors < 0.1 rad, K_i < 20 V/(rad s) for PD, dt 2 ms)
         np.testing.assert_allclose(u_prev, u_clean, rtol=0, atol=5e-3 if k > 10 else 0.0)
+
+
+def test_sample_lists_decides_as_sample_ok():
+    # the float form of the rule (the controllers' steps) and the numpy form agree on
+    # every sample: NaN, infinities, squares that overflow (1e154 and up), tiny values,
+    # and wrong shapes
+    from mpc.guard import sample_lists, sample_ok
+
+    rng = np.random.default_rng(4)
+    odd = (np.nan, np.inf, -np.inf, 1e200, 1.4e154, 1e-300)
+    for k in range(5000):
+        x = rng.normal(0, 1, 6) * 10.0 ** rng.integers(-3, 4, 6)
+        r = rng.normal(0, 1, 4) * 10.0 ** rng.integers(-3, 4, 4)
+        if k % 3 == 0:
+            x[k % 6] = odd[k % 6]
+        if k % 5 == 0:
+            r[k % 4] = odd[(k + 1) % 6]
+        with np.errstate(over="ignore", invalid="ignore"):
+            want = sample_ok(x, r)
+        got = sample_lists(x, r)
+        assert (got is not None) == want, (x, r)
+        if got is not None:
+            assert got == (x.tolist(), r.tolist())
+    assert sample_lists(np.zeros(5), np.zeros(4)) is None
+    assert sample_lists(np.zeros((6, 1)), np.zeros(4)) is None
