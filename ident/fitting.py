@@ -33,15 +33,16 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
     "lag+pendulum+spring+quad": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2"),
     # + the arm's geometry off one line: its product of inertia (a centrifugal torque on the
     # elevation of a turning arm) and the rotors' thrust tilt at a zero pitch reading
-    # (held out on 17 Oct, fitted on part 1: elevation 74.4 % against 68.2 % without them)
-    "envelope": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz", "p_tilt"),
+    # (held out on 17 Oct, fitted on part 1: elevation 74.4 % against 68.2 % without them),
+    # and the rotors' flapping moment on the pitch of a turning arm (held out, 1 s
+    # segments: pitch 71.1 % against 65.2 % and 68.3 % against 65.0 % without it)
+    "envelope": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz", "p_tilt",
+                                        "k_flap"),
     # + the weaker thrust of a propeller driven backwards (held out: +0.3 and +1.0 points of
     # pitch on the two KSteinsland checks, but k_rev 0.02 from one fit and 0.65 from the
     # other: the logs drive a motor below 0 V too rarely to pin it)
-    "envelope+flap": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz",
-                                             "p_tilt", "k_flap"),
     "envelope+reverse": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz",
-                                                "p_tilt", "k_rev"),
+                                                "p_tilt", "k_flap", "k_rev"),
 }
 #: Start of the quadratic thrust term after the linear-thrust fit, N/V^2.
 KF2_START = 0.002
