@@ -230,11 +230,18 @@ def _consistent(exps: list[xp.Experiment], base: RigParams, cfg: problem.FitConf
                 ) -> tuple[list[xp.Experiment], list[consistency.Contradiction]]:
     """The experiments whose commands agree with their motion, and the others' reasons.
 
-    Judged on the samples the fit would use (stops cut); returns the experiments
-    uncut, for the fit stages to cut with their own start. Raises SolverError
-    when no log is left.
+    Judged on the samples the fit would use (stops cut), with the motor lag it
+    starts from (a fit that frees tau_m starts at the lag of ``problem.START``
+    when the base has none: judged without the lag, the effective voltages
+    would follow the commands at once and a log the lagged model explains
+    would be left out); returns the experiments uncut, for the fit stages to
+    cut with their own start. Raises SolverError when no log is left.
     """
-    _, bad = consistency.split([_cut(ex, base, cfg) for ex in exps], base)
+    tau = cfg.start.get("tau_m", base.tau_m)
+    if "tau_m" in cfg.free and tau <= 0.0:
+        tau = problem.START["tau_m"]
+    judge = base.with_(tau_m=tau)
+    _, bad = consistency.split([_cut(ex, base, cfg) for ex in exps], judge)
     for c in bad:
         if cfg.progress:
             cfg.progress(f"left out: {c.reason()}")

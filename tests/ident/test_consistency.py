@@ -116,3 +116,26 @@ def test_real_logs_two_contradicting_logs_in_seventy_five():
             flagged.append(f.rsplit("/", 1)[-1])
     assert sorted(flagged) == ["17-Oct-2020-13-27-45-mag-5.00ang-0.52.mat",
                                "17-Oct-2020-13-29-59-mag-5.00ang-1.05.mat"], flagged
+
+
+@pytest.mark.realdata
+def test_a_fit_judges_with_the_motor_lag_it_starts_from():
+    """17-Oct-2020-13-33-58-mag-3.00ang-1.05: commanded at or below 0 V for 0.2 s while the
+    arm climbs faster, but the motors' lag (tau_m 0.1 s, the fit's start) keeps their
+    effective voltages positive there. A fit that frees tau_m keeps the log; one without a
+    motor lag leaves it out."""
+    root = real_data_root()
+    f = ("KSteinsland/2_multivariable_control/task_3_lqr/data-task2/"
+         "17-Oct-2020-13-33-58-mag-3.00ang-1.05.mat")
+    if not (root / f).exists():
+        pytest.skip(f"real rig logs not present at {root}")
+    from hw import params
+
+    ex = xp.from_log(logio.read_log(root / f, layout_for(f)), name=f)
+    base = params.preset("heli_3_10")
+    assert base.tau_m == 0.0
+    lagged = problem.FitConfig(free=fitting.STRUCTURES["envelope"])
+    kept, bad = fitting._consistent([ex], base, lagged)
+    assert [k.name for k in kept] == [f] and not bad
+    with pytest.raises(SolverError, match="contradict"):
+        fitting._consistent([ex], base, problem.FitConfig())
