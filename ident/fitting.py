@@ -35,7 +35,7 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
     # elevation of a turning arm) and the rotors' thrust tilt at a zero pitch reading
     # (held out on 17 Oct, fitted on part 1: elevation 74.4 % against 68.2 % without them),
     # and the rotors' flapping moment on the pitch of a turning arm (held out, 1 s
-    # segments: pitch 71.1 % against 65.2 % and 68.3 % against 65.0 % without it)
+    # segments: pitch 71.2 % against 65.2 % and 68.3 % against 65.0 % without it)
     "envelope": problem.DEFAULT_FREE + ("tau_m", "k_pitch", "k_elev", "Kf2", "J_xz", "p_tilt",
                                         "k_flap"),
     # + the weaker thrust of a propeller driven backwards (held out: +0.3 and +1.0 points of

@@ -15,7 +15,7 @@ To keep the cost of these tests within minutes, the KSteinsland fits use
 shooting segments of SEGMENT_S every STRIDE_S seconds (a quarter of the data)
 and the scores use every log in full; the figures in the comments were
 measured this way. The 1 s segments hold out better than 2 s ones (pitch
-71.1 % against 64.5 % on the held-out half, elevation 81.4 % against
+71.2 % against 64.5 % on the held-out half, elevation 81.4 % against
 81.2 %): the 0.5 s-ahead score asks for the short-term response that a
 shorter segment weighs more. Measured cost on the shared 2-core machine
 (load 2-4): the two-session fit 70 s, part 1 alone 64 s, Pederhly with its
@@ -176,7 +176,7 @@ def test_two_sessions_held_out_half(ks_two_sessions):
     # squared error), without them 81.4 %
     assert n == 21
     # the issue's bar: elevation >= 80 %, no elevation band below 50 % (measured 81.4 %,
-    # worst band 68.7 % at [0.1, 0.2) rad)
+    # worst band 68.8 % at [0.1, 0.2) rad)
     assert fit.ahead_change[1] >= 80.0, fit.as_dict()
     assert min(bands.values()) >= 50.0, bands
     # the session spans the envelope: bands from near the table to above horizontal are scored
@@ -185,7 +185,7 @@ def test_two_sessions_held_out_half(ks_two_sessions):
 
 def test_two_sessions_pitch_meets_the_issue_bar(ks_two_sessions):
     fit, _, _ = _held_out(ks_two_sessions)
-    # the issue's bar: pitch >= 65 % (measured 71.1 %; without the rotors' flapping moment
+    # the issue's bar: pitch >= 65 % (measured 71.2 %; without the rotors' flapping moment
     # k_flap 65.2 %, with 2 s segments 64.5 %)
     assert fit.ahead_change[0] >= 65.0, fit.as_dict()
     k_flap = ks_two_sessions[0].params.k_flap
