@@ -50,7 +50,7 @@ from hw import log as hwlog  # noqa: E402
 from hw import model  # noqa: E402
 from hw.params import preset  # noqa: E402
 from ident import experiment as xp  # noqa: E402
-from ident import fitting, problem, synthetic  # noqa: E402
+from ident import fitting, prior, problem, synthetic  # noqa: E402
 
 TARGET_S = 5.0
 TARGET_RATIO = 10.0
@@ -170,8 +170,11 @@ def figure_sixteen() -> bool:
     logs = [hwlog.load(p) for p in paths]
     print(f"[2] 16 synthetic logs of 30 s ({sum(lg.n for lg in logs)} samples), "
           f"structure {STRUCTURE_16}, {os.environ.get('HELILAB_THREADS', 'all')} core(s)")
-    fitting.fit(logs[:1], "heli_3_10", structure=STRUCTURE_16)  # compile outside the figure
-    runs = [timed(lambda: fitting.fit(logs, "heli_3_10", structure=STRUCTURE_16))
+    # the CLI's fit: the MAP estimate with the documented prior (without it one log leaves
+    # the arm's product of inertia J_xz free to run to an unphysical travel inertia)
+    cfg = problem.FitConfig(prior=prior.default_prior(preset("heli_3_10")))
+    fitting.fit(logs[:1], "heli_3_10", cfg, structure=STRUCTURE_16)  # compile outside
+    runs = [timed(lambda: fitting.fit(logs, "heli_3_10", cfg, structure=STRUCTURE_16))
             for _ in range(REPEATS)]
     res = runs[0][0]
     wall = min(r[1] for r in runs)

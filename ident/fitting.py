@@ -184,9 +184,17 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         phys = tuple(k for k in lin.solution.free if "@" not in k)
         start = ({k: getattr(lin.params, k) for k in phys} | lin.solution.start_extra()
                  | {"Kf2": KF2_START})
-        res = fit(exps, lin.params.with_(name=base.name),
-                  replace(cfg, free=phys + ("Kf2",), start=start,
-                          warm_segments=()), prune=prune, warm=lin.solution)
+        quad = replace(cfg, free=phys + ("Kf2",), start=start, warm_segments=())
+        res = fit(exps, lin.params.with_(name=base.name), quad, prune=False, warm=lin.solution)
+        zero = {p.name for p in res.stats.params
+                if p.at_bound == "lower" and p.name in PRUNABLE}
+        if prune and zero == {"Kf2"} and base.Kf2 == 0.0:
+            # the data drives the quadratic term to 0: the pruned refit is the linear-thrust
+            # fit itself (same free set, same logs, Kf2 = 0 there too), which is at hand
+            res = replace(lin, structure=lin.structure.split(" without ")[0] + " without Kf2")
+        elif prune and zero:
+            res = fit(exps, lin.params.with_(name=base.name), quad, prune=True,
+                      warm=res.solution)
         # terms pruned in either stage (the second may prune Kf2 itself)
         pruned = [r.structure.split(" without ")[1] for r in (lin, res)
                   if " without " in r.structure]
