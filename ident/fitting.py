@@ -148,7 +148,8 @@ def experiments(logs: list[Log | xp.Experiment],
 
 def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         cfg: problem.FitConfig | None = None, *, structure: str | None = None,
-        prune: bool = True, warm: problem.Solution | None = None) -> FitResult:
+        prune: bool = True, warm: problem.Solution | None = None,
+        linear: FitResult | None = None) -> FitResult:
     """Identify the free parameters of ``rig`` (a preset name or RigParams) from logs.
 
     ``structure`` names an entry of STRUCTURES and overrides ``cfg.free``.
@@ -157,6 +158,9 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
     A free quadratic thrust term ``Kf2`` (without a start value) is fitted by
     continuation: first the linear-thrust fit, then Kf2 freed from it.
     ``warm``: a previous solution on the same logs whose segment states start this fit.
+    ``linear``: the continuation's linear-thrust fit of the same logs, which this
+    fit frees Kf2 from; when the data drives Kf2 alone to its zero bound, the
+    pruned refit would be that fit again, and it is returned instead.
     Raises ConfigError / LogFormatError on bad input, SolverError on failure.
     """
     base = hwp.resolve(rig)
@@ -184,17 +188,9 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         phys = tuple(k for k in lin.solution.free if "@" not in k)
         start = ({k: getattr(lin.params, k) for k in phys} | lin.solution.start_extra()
                  | {"Kf2": KF2_START})
-        quad = replace(cfg, free=phys + ("Kf2",), start=start, warm_segments=())
-        res = fit(exps, lin.params.with_(name=base.name), quad, prune=False, warm=lin.solution)
-        zero = {p.name for p in res.stats.params
-                if p.at_bound == "lower" and p.name in PRUNABLE}
-        if prune and zero == {"Kf2"} and base.Kf2 == 0.0:
-            # the data drives the quadratic term to 0: the pruned refit is the linear-thrust
-            # fit itself (same free set, same logs, Kf2 = 0 there too), which is at hand
-            res = replace(lin, structure=lin.structure.split(" without ")[0] + " without Kf2")
-        elif prune and zero:
-            res = fit(exps, lin.params.with_(name=base.name), quad, prune=True,
-                      warm=res.solution)
+        res = fit(exps, lin.params.with_(name=base.name),
+                  replace(cfg, free=phys + ("Kf2",), start=start, warm_segments=()),
+                  prune=prune, warm=lin.solution, linear=lin)
         # terms pruned in either stage (the second may prune Kf2 itself)
         pruned = [r.structure.split(" without ")[1] for r in (lin, res)
                   if " without " in r.structure]
@@ -210,6 +206,11 @@ def fit(logs: list[Log | xp.Experiment], rig: str | RigParams,
         zero = [p.name for p in st.params if p.at_bound == "lower" and p.name in PRUNABLE]
         if not zero or len(zero) == len(cfg.free):
             break
+        if linear is not None and not pruned and zero == ["Kf2"] and base.Kf2 == 0.0:
+            # the data drives the quadratic term to 0: the refit with Kf2 fixed at 0 is the
+            # linear-thrust fit itself (same free set, same logs, Kf2 = 0 there too)
+            return replace(linear,
+                           structure=linear.structure.split(" without ")[0] + " without Kf2")
         pruned += zero
         if cfg.progress:
             cfg.progress(f"fixing {zero} at 0 (at their zero bound) and refitting")

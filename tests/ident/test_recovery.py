@@ -48,3 +48,18 @@ def test_confidence_intervals_cover_the_truth():
     assert 0.90 <= rate <= 0.99, (rate, hits.mean(axis=0))
     # no single parameter badly under-covered (binomial, n = 50: 95 % +- 3 sd ~ 86 %)
     assert hits.mean(axis=0).min() >= 0.84, hits.mean(axis=0)
+
+
+def test_a_quadratic_term_driven_to_zero_leaves_the_linear_thrust_fit():
+    # the synthetic rig's thrust is linear (Kf2 = 0): the continuation frees Kf2 from the
+    # linear-thrust fit, the data drives it to its zero bound, and the result is that
+    # linear-thrust fit itself, named so (the refit with Kf2 fixed at 0 is the same problem)
+    truth = synthetic.synthetic_rig()
+    assert truth.Kf2 == 0.0
+    logs = [synthetic.make_log(truth, duration=12.0, seed=s) for s in (3, 4)]
+    cont = fitting.fit(logs, truth, problem.FitConfig(free=("Kf", "J_p", "Kf2"), max_iter=8))
+    lin = fitting.fit(logs, truth, problem.FitConfig(free=("Kf", "J_p"), max_iter=8))
+    assert cont.structure == "custom without Kf2"
+    assert cont.params.Kf2 == 0.0
+    # the same deterministic solve: equal to the last bit
+    assert (cont.params.Kf, cont.params.J_p) == (lin.params.Kf, lin.params.J_p)
