@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hw.rig import net, stalls
+from hw.rig.server import ServerConfig
 from mpc.rigflight import fly, free_port, run_sim
 
 SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1] != "--echo" else 10.0
@@ -43,12 +44,15 @@ def echo_loop(port: int, idle_s: float = 1.0) -> None:
     stalls.pin(1 if PIN else None)
     print(net.try_realtime(), file=sys.stderr, flush=True)
     sock = net.open_udp("127.0.0.1", port, timeout=0.05)
+    # received as the server receives (its default poll window, ServerConfig.poll_s)
+    cfg = ServerConfig()
+    recv = net.PolledReceiver(sock, int(cfg.period_s * 1e9), int(cfg.poll_s * 1e9))
     print("serving echo", file=sys.stderr, flush=True)
     lat = []
     last = None
     while True:
         try:
-            data, addr, k_ns = net.recv_stamped(sock)
+            data, addr, k_ns = recv()
         except BlockingIOError:  # the socket's timeout
             if last is not None and time.monotonic() - last > idle_s:
                 break

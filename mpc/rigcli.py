@@ -152,7 +152,7 @@ def _cmd_serve(a) -> int:
                               v_max=design.v_max, safe=(a.safe_voltage, a.safe_voltage),
                               watchdog_s=a.watchdog_ms / 1e3, max_samples=a.max_samples,
                               duration_s=a.duration, idle_s=a.idle, block_rows=a.block_rows,
-                              realtime=a.rt, cpu=a.cpu)
+                              realtime=a.rt, cpu=a.cpu, poll_s=a.poll_us / 1e6)
     meta = {"controller": a.controller, "estimator": a.estimator, "design": design.name,
             "rig": design.name, "command": "heli-rig serve"}
     srv = server.Server(cfg, chain, server.envelope_of(design), a.log, estimator=observe,
@@ -348,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--block-rows", type=int, default=500, help="log rows per block")
     s.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     s.add_argument("--cpu", type=int, help="pin the server to this CPU")
+    s.add_argument("--poll-us", type=_nonneg, default=300.0,
+                   help="poll the socket this long either side of the next sample's due "
+                        "time instead of sleeping (no wake-up in the latency; 0: never)")
     s.set_defaults(func=_cmd_serve)
     m = sub.add_parser("sim", help="the stand-in rig on loopback")
     m.add_argument("--params", help="plant parameters (preset or TOML; default report_2019, "

@@ -36,6 +36,7 @@ class Flight:
     serve_rc: int | None
     sim_rc: int
     stalls: list | None = None  # the probe's [(start, end)] ns CLOCK_REALTIME, if probed
+    rig_stalls: list | None = None  # the same beside the stand-in rig
 
 
 def start_probe(seconds: float, cpu: int | None) -> subprocess.Popen:
@@ -87,20 +88,23 @@ def run_sim(folder: Path, port: int, duration: float, *extra: str) -> tuple[dict
 
 def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=(),
         kill_after: float | None = None, kill_signal=signal.SIGKILL,
-        probe_cpu: int | None | bool = False) -> Flight:
+        probe_cpu: int | None | bool = False, rig_probe_cpu: int | None | bool = False
+        ) -> Flight:
     """Serve ``controller`` and fly the stand-in rig against it for ``duration`` s.
 
     ``kill_after``: send ``kill_signal`` to the server that many seconds into
     the flight (the stand-in keeps flying on its own). ``probe_cpu``: run the
-    stall probe beside the server on that CPU (None: unpinned; False: none).
+    stall probe beside the server on that CPU (None: unpinned; False: none);
+    ``rig_probe_cpu``: another beside the stand-in.
     """
     folder.mkdir(parents=True, exist_ok=True)
     port = free_port()
     srv = start_server(folder, port, controller, "--idle", "1", *serve_args)
-    probe = None
+    probes = {}
     try:
-        if probe_cpu is not False:
-            probe = start_probe(duration + 30.0, probe_cpu)  # covers the stand-in's start
+        for role, cpu in (("server", probe_cpu), ("rig", rig_probe_cpu)):
+            if cpu is not False:
+                probes[role] = start_probe(duration + 30.0, cpu)  # covers the stand-in's start
         if kill_after is None:
             sim_stats, sim_rc = run_sim(folder, port, duration, *sim_args)
         else:
@@ -121,13 +125,13 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
                 raise RuntimeError(f"heli-rig sim failed ({sim.returncode}): {err}")
             sim_stats, sim_rc = json.loads(out), sim.returncode
         out, err = srv.communicate(timeout=30)
-        stalls = None
-        if probe is not None:
+        stalls = {}
+        for role, probe in probes.items():
             probe.terminate()  # it has seen the whole flight; its SIGTERM ends it early
             pout, _ = probe.communicate(timeout=30)
-            stalls = json.loads(pout)["stalls"] if pout.strip() else None
+            stalls[role] = json.loads(pout)["stalls"] if pout.strip() else None
     finally:
-        for p in (srv, probe):
+        for p in (srv, *probes.values()):
             if p is not None and p.poll() is None:
                 p.kill()
                 p.wait()
@@ -135,7 +139,7 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
     path = folder / "session.npz"
     session = hlog.load(path) if path.exists() else None
     return Flight(session, hlog.load(folder / "rig.npz"), serve_stats, sim_stats,
-                  srv.returncode, sim_rc, stalls)
+                  srv.returncode, sim_rc, stalls.get("server"), stalls.get("rig"))
 
 
 def _logged(folder: Path) -> int:

@@ -8,6 +8,7 @@ process was preempted or busy) from the time it spent on the packet.
 from __future__ import annotations
 
 import os
+import select
 import socket
 import struct
 import sys
@@ -61,7 +62,71 @@ def recv_stamped(sock: socket.socket, size: int = 2048):
     Raises BlockingIOError when nothing arrived within the socket's timeout
     (:func:`open_udp`), or at once on a non-blocking socket.
     """
-    data, anc, _flags, addr = sock.recvmsg(size, _ANC)
+    return _stamped(*sock.recvmsg(size, _ANC))
+
+
+class PolledReceiver:
+    """Receive datagrams that come once a period, polling when the next one is due.
+
+    A process blocked in a receive is woken by the kernel when the datagram
+    arrives; on a virtual machine that wake-up of an idle CPU alone takes 50 to
+    150 us. A rig sends once a period, so the next datagram's arrival is known
+    to within its jitter: this receiver waits (``select``, which still returns
+    at once for an early datagram) until ``window_ns`` before it is due, then
+    polls the socket without blocking until it arrives or ``window_ns`` after it
+    was due, and only then blocks in an ordinary receive. The poll costs at most
+    2 x window_ns of CPU per period (30 % at 500 Hz and 300 us); a datagram
+    that misses the window (a lost or late one) is received as without polling.
+
+    Parameters
+    ----------
+    sock : a socket from :func:`open_udp`; its timeout bounds the blocking receive.
+    period_ns : the sender's period (ns); the next datagram is due one period
+        after the kernel's arrival stamp of the last.
+    window_ns : the poll window either side of the due time (ns); 0 never polls.
+
+    Calling it returns ``(data, addr, kernel arrival ns CLOCK_REALTIME or 0)``, as
+    :func:`recv_stamped`, and raises BlockingIOError when nothing arrived within
+    the socket's timeout. ``polled`` and ``blocked`` count the receives each way.
+    """
+
+    def __init__(self, sock: socket.socket, period_ns: int, window_ns: int,
+                 size: int = 2048):
+        if period_ns <= 0 or window_ns < 0:
+            raise ConfigError(f"poll period must be > 0 and window >= 0 ns, got "
+                              f"{period_ns} and {window_ns}")
+        self.sock, self.period, self.window, self.size = sock, period_ns, window_ns, size
+        self.due = 0  # CLOCK_REALTIME ns the next datagram is expected; 0: unknown
+        self.polled = 0
+        self.blocked = 0
+
+    def __call__(self):
+        sock, due, window = self.sock, self.due, self.window
+        got = None
+        if window and due:
+            now = realtime_ns()
+            if due - window > now:
+                select.select((sock,), (), (), (due - window - now) * 1e-9)
+            end = due + window
+            recvmsg, dontwait = sock.recvmsg, socket.MSG_DONTWAIT
+            while True:
+                try:
+                    got = _stamped(*recvmsg(self.size, _ANC, dontwait))
+                    self.polled += 1
+                    break
+                except BlockingIOError:
+                    if realtime_ns() > end:
+                        break
+                except InterruptedError:
+                    continue
+        if got is None:
+            got = recv_stamped(sock, self.size)  # may raise BlockingIOError: the timeout
+            self.blocked += 1
+        self.due = (got[2] or realtime_ns()) + self.period
+        return got
+
+
+def _stamped(data, anc, _flags, addr):
     for level, kind, raw in anc:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
             sec, nsec = _TS.unpack(raw[:_TS.size])

@@ -136,7 +136,11 @@ class ServerConfig:
     max_samples (answered samples), duration_s (wall time from the first
     sample) and idle_s (no datagram for that long after the first); None =
     no limit. block_rows: session-log rows per block. realtime: ask for
-    SCHED_FIFO; cpu: pin the loop to that CPU.
+    SCHED_FIFO; cpu: pin the loop to that CPU. period_s: the rig's sample
+    period; poll_s: the receive polls the socket this long either side of the
+    next sample's due time instead of sleeping through it
+    (:class:`hw.rig.net.PolledReceiver`: no kernel wake-up in the latency, for
+    up to 2 poll_s / period_s of a CPU); 0 never polls.
     """
 
     host: str = "127.0.0.1"
@@ -151,6 +155,8 @@ class ServerConfig:
     block_rows: int = 500
     realtime: bool = False
     cpu: int | None = None
+    period_s: float = 0.002
+    poll_s: float = 0.0003
 
     def __post_init__(self) -> None:
         if not self.v_min < self.v_max:
@@ -161,6 +167,11 @@ class ServerConfig:
                                   f"{self.v_max}] V")
         if not self.watchdog_s > 0:
             raise ConfigError(f"watchdog_s must be > 0 s, got {self.watchdog_s}")
+        if not self.period_s > 0:
+            raise ConfigError(f"period_s must be > 0 s, got {self.period_s}")
+        if not 0 <= self.poll_s < self.period_s / 2:
+            raise ConfigError(f"poll_s must be in [0, period_s / 2 = {self.period_s / 2} s), "
+                              f"got {self.poll_s}")
 
 
 @dataclass
@@ -190,6 +201,8 @@ class LinkStats:
     rig_missed: int = 0  # MISSED flags: the rig did not get an answer in time
     link_lost: int = 0  # server-side watchdog: silence longer than watchdog_s
     restarts: int = 0  # RESET flags after a silence: a new run of the rig model
+    polled: int = 0  # datagrams the receive took while polling (net.PolledReceiver)
+    blocked: int = 0  # datagrams it waited for in a blocking receive
     stop_reason: str = ""
     stop_answer_sent: bool = False
 
@@ -337,7 +350,9 @@ class Server:
         self._addr = None
         self._last_seq = 0
         sock = self.sock
-        recv, unpack, control = net.recv_stamped, pk.unpack_measurement, self._control
+        recv = self.receiver = net.PolledReceiver(sock, int(cfg.period_s * 1e9),
+                                                  int(cfg.poll_s * 1e9))
+        unpack, control = pk.unpack_measurement, self._control
         send, pack = sock.sendto, pk.pack_answer
         estimator = self.estimator
         perf = time.perf_counter_ns
@@ -349,7 +364,7 @@ class Server:
         no_imu = (math.nan,) * 6
         while not self._stop.is_set():
             try:
-                data, addr, k_ns = recv(sock)
+                data, addr, k_ns = recv()
             except BlockingIOError:  # the socket's timeout: nothing arrived
                 now = perf()
                 if first_rx and not silent and now - last_rx > wd_ns:
@@ -503,6 +518,9 @@ class Server:
         st = self.stats
         if not st.stop_reason:
             st.stop_reason = "error"
+        rx = getattr(self, "receiver", None)
+        if rx is not None:
+            st.polled, st.blocked = rx.polled, rx.blocked
         if getattr(self, "_addr", None) is not None:
             status = pk.Status.STOP | pk.Status.SAFE | pk.SAFE_LEVEL
             try:

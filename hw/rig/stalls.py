@@ -5,7 +5,8 @@ On a shared or virtual machine even a process that does nothing but sleep
 milliseconds (the host runs something else). A late answer of the server
 that falls inside such a stall of the server's CPU was caused by the
 machine, not by the bridge; the rig-bridge tests run this probe pinned
-beside the server to tell the two apart, and report both.
+beside the server, and another beside the stand-in rig, to tell the two
+apart, and report both.
 
     python -m hw.rig.stalls --seconds 60 --cpu 1 > stalls.json
 """
@@ -21,6 +22,12 @@ import sys
 import time
 
 from hw.rig import net
+
+#: The probe's SCHED_FIFO priority: above the loops it watches (the server's and the
+#: stand-in's --rt, 10), so it preempts them and a stall it sees is one of the CPU
+#: itself; at their priority it would wait out their own polling and steps, and
+#: excuse them.
+PROBE_PRIORITY = 11
 
 
 def pin(cpu: int | None) -> None:
@@ -66,11 +73,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hw.rig.stalls", description=__doc__)
     ap.add_argument("--seconds", type=float, required=True)
     ap.add_argument("--cpu", type=int)
-    ap.add_argument("--rt", action="store_true", help="SCHED_FIFO 10, as the server's --rt")
+    ap.add_argument("--rt", action="store_true",
+                    help=f"SCHED_FIFO {PROBE_PRIORITY}, above the loops' --rt")
     a = ap.parse_args(argv)
     pin(a.cpu)
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM ends the watch
-    sched = net.try_realtime() if a.rt else "SCHED_OTHER"
+    sched = net.try_realtime(PROBE_PRIORITY) if a.rt else "SCHED_OTHER"
     print("probing", file=sys.stderr, flush=True)
     stalls = watch(a.seconds)
     print(json.dumps({"scheduler": sched, "cpu": a.cpu, "stalls": stalls}))

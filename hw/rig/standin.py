@@ -113,7 +113,11 @@ class RigConfig:
     simulated IMU (:class:`hw.imu.Imu`). safe: [Vf, Vb] held on watchdog (V).
     e0: initial encoder elevation (default: hover, true elevation 0).
     seq0: sequence number of the first sample (a rig model may start anywhere;
-    the counter wraps after 2^32 samples).
+    the counter wraps after 2^32 samples). spin_s: the clock is polled this
+    long before each tick instead of sleeping to it; answer_poll_s: the socket
+    is polled this long after each send before the stand-in sleeps until the
+    answer or the deadline (an answer in that time wakes no process: on a
+    virtual machine a wake-up alone is 50-150 us of the round trip).
     """
 
     host: str = "127.0.0.1"
@@ -131,6 +135,7 @@ class RigConfig:
     realtime: bool = False
     cpu: int | None = None
     spin_s: float = 0.0003
+    answer_poll_s: float = 0.0006
     seq0: int = 0
 
     def __post_init__(self) -> None:
@@ -142,6 +147,9 @@ class RigConfig:
             raise ConfigError("sensor noise must be >= 0")
         if not self.watchdog_s > 0:
             raise ConfigError(f"watchdog_s must be > 0 s, got {self.watchdog_s}")
+        if not 0 <= self.answer_poll_s < PERIOD_NS * 1e-9:
+            raise ConfigError(f"answer_poll_s must be in [0, {PERIOD_NS * 1e-9} s), got "
+                              f"{self.answer_poll_s}")
 
 
 @dataclass
@@ -157,6 +165,9 @@ class RigStats:
     missed: int = 0  # ticks without one (held the last voltages or the safe ones)
     late: int = 0  # answers that came after their tick's period (not applied)
     late_seqs: list = field(default_factory=list)  # the first 1000 of them
+    #: [seq, send ns, arrival ns] (CLOCK_REALTIME, the arrival the kernel's stamp) of
+    #: the same late answers: their round trip, to hold against the stall probes
+    late_trips: list = field(default_factory=list)
     bad_answers: int = 0
     watchdog_events: int = 0
     watchdog_ticks: int = 0
@@ -226,6 +237,7 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
     answered = np.zeros(n)
     wd_log = np.zeros(n)
     rtt = np.full(n, np.nan)
+    sent_rt = [0] * n  # CLOCK_REALTIME ns each tick's measurement left
     sock = net.open_udp(cfg.host, 0, timeout=None)
     sock.setblocking(False)
     dest = (cfg.host, cfg.port)
@@ -241,6 +253,7 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
     wd_active = False
     stop = False
     spin = int(cfg.spin_s * 1e9)
+    poll = int(cfg.answer_poll_s * 1e9)
     order = 0
     gc.collect()
     gc.freeze()  # a full collection of the imported heap would stall a tick for ms
@@ -250,7 +263,7 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
         tick = t0 + k * PERIOD_NS
         net.wait_until(tick, spin)
         send_ns = time.perf_counter_ns()
-        send_rt = net.realtime_ns()
+        sent_rt[k] = net.realtime_ns()
         lateness = send_ns - tick
         if lateness > PERIOD_NS // 4:
             st.ticks_late += 1
@@ -299,15 +312,18 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
         # the answer is judged against its own send time: when the stand-in itself
         # fell behind (preempted), that is its fault, counted in ticks_late
         deadline = max(tick, send_ns) + PERIOD_NS
+        poll_end = send_ns + poll
         got = None
         while True:
             now = time.perf_counter_ns()
             while pending and pending[0][0] <= now:
                 _send(sock, heapq.heappop(pending)[2], dest, st)
-            got, stop = _drain(sock, k, seq, send_rt, st, stop, link_rng, imp.answer_loss,
+            got, stop = _drain(sock, k, seq, sent_rt, st, stop, link_rng, imp.answer_loss,
                                got, rtt)
             if got is not None or now >= deadline:
                 break
+            if now < poll_end:
+                continue  # poll for the answer: no wake-up of this process in its time
             wake = deadline if not pending else min(deadline, pending[0][0])
             timeout = max(0.0, (wake - now) * 1e-9)
             if timeout > 0:
@@ -350,9 +366,9 @@ def _send(sock: socket.socket, data: bytes, dest, st: RigStats) -> None:
         pass  # nobody listens (ICMP refused): the watchdog handles the silence
 
 
-def _drain(sock, k, seq_k, send_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt):
+def _drain(sock, k, seq_k, sent_rt, st: RigStats, stop, link_rng, answer_loss, got, rtt):
     """Read every answer waiting; returns (the answer for tick k, seq ``seq_k``, or None,
-    stop seen)."""
+    stop seen). ``sent_rt[i]``: CLOCK_REALTIME ns tick i's measurement was sent."""
     while True:
         try:
             data, _addr, k_ns = net.recv_stamped(sock, 256)
@@ -375,21 +391,24 @@ def _drain(sock, k, seq_k, send_rt, st: RigStats, stop, link_rng, answer_loss, g
         if ahead > 0:
             st.bad_answers += 1  # an answer to a seq not sent yet: never applied
             continue
+        arrival = k_ns or net.realtime_ns()
         if ahead < 0:
             # the answer to an earlier tick: it came after that tick's period
-            st.late += 1
-            if len(st.late_seqs) < 1000:
-                st.late_seqs.append(seq)
+            _late(st, seq, sent_rt[k + ahead] if k + ahead >= 0 else 0, arrival)
             continue
-        arrival = k_ns or net.realtime_ns()
-        rtt_ns = arrival - send_rt
+        rtt_ns = arrival - sent_rt[k]
         rtt[k] = rtt_ns / 1e3
         if rtt_ns > PERIOD_NS:
-            st.late += 1
-            if len(st.late_seqs) < 1000:
-                st.late_seqs.append(seq)
+            _late(st, seq, sent_rt[k], arrival)
             continue
         got = (vf, vb)
+
+
+def _late(st: RigStats, seq: int, sent: int, arrival: int) -> None:
+    st.late += 1
+    if len(st.late_seqs) < 1000:
+        st.late_seqs.append(seq)
+        st.late_trips.append([seq, sent, arrival])
 
 
 def _to_log(t, xs, meas, us, refs, answered, wd, rtt, plant, cfg, st) -> Log:

@@ -31,12 +31,13 @@ def pair():
 
 def _drain_answers(pair, answers, k, seq_k):
     rig, srv = pair
+    sent = net.realtime_ns()  # every tick's measurement "left" before the answers
     for seq, vf in answers:
         srv.sendto(pk.pack_answer(seq, 0, vf, vf), rig.getsockname())
     time.sleep(0.05)  # loopback delivers well within this
     st = standin.RigStats()
     rtt = np.full(k + 1, np.nan)
-    got, stop = standin._drain(rig, k, seq_k, net.realtime_ns(), st, False,
+    got, stop = standin._drain(rig, k, seq_k, [sent] * (k + 1), st, False,
                                np.random.default_rng(0), 0.0, None, rtt)
     return got, stop, st
 
@@ -48,6 +49,8 @@ def test_a_tick_applies_only_its_own_answer_across_the_wrap(pair, i):
     got, stop, st = _drain_answers(pair, [(before, 1.0), (after, 2.0), (seq, 3.0)], i, seq)
     assert got == (3.0, 3.0) and not stop
     assert st.late == 1 and st.late_seqs == [before]  # the previous tick's, come late
+    (seq_l, sent, arrival), = st.late_trips  # its round trip, from its own tick's send
+    assert seq_l == before and 0 < sent <= arrival <= net.realtime_ns()
     assert st.bad_answers == 1  # an answer to a seq not sent yet is never applied
 
 

@@ -52,15 +52,16 @@ def _flight(tmp_path_factory, plant_toml, controller, seconds, extra=(),
                serve_args=["--params", plant_toml, "--rt", *serve_args_extra], **kw)
 
 
-#: The long flights pin the stand-in and the server to CPUs of their own and run the
-#: stall probe beside the server (hw.rig.stalls), when the machine has two CPUs.
+#: The long flights pin the stand-in and the server to CPUs of their own and run a
+#: stall probe beside each (hw.rig.stalls, above their priority), when the machine
+#: has two CPUs; else one unpinned probe.
 PINNED = (os.cpu_count() or 1) >= 2
 
 
 def _timed_flight(tmp_path_factory, plant_toml, controller):
     if PINNED:
         return _flight(tmp_path_factory, plant_toml, controller, SECONDS, extra=["--cpu", "0"],
-                       serve_args_extra=["--cpu", "1"], probe_cpu=1)
+                       serve_args_extra=["--cpu", "1"], probe_cpu=1, rig_probe_cpu=0)
     return _flight(tmp_path_factory, plant_toml, controller, SECONDS, probe_cpu=None)
 
 
@@ -78,21 +79,28 @@ def _check_late(name, f):
     """At most 0.1 % of the answers late for a reason of the bridge's own.
 
     A late answer whose time at the server overlaps a stall of the server's CPU
-    (the probe beside it, SCHED_FIFO as the server, was not run either) was
-    late because of the machine; those are counted and printed apart.
+    (the probe beside it, at a priority above the server's, was not run either)
+    was late because of the machine. At the rig, a late answer is the machine's
+    when its round trip (the measurement's send to the answer's arrival)
+    overlaps a stall of either CPU. Both are counted and printed apart.
     """
     s, r = f.serve, f.sim
-    st = f.stalls or []
+    st, st_rig = f.stalls or [], f.rig_stalls or []
     machine = {x[0] for x in s["late_samples"]
                if stalls.inside(x[3], x[3] + int(x[1] * 1e3), st)}
     server_own = s["late"] - len(machine)
-    rig_unexplained = r["late"] - sum(1 for q in r["late_seqs"] if q in machine)
+    rig_machine = sum(1 for seq, sent, arrival in r["late_trips"]
+                      if seq in machine or stalls.inside(sent, arrival, st + st_rig))
+    rig_unexplained = r["late"] - rig_machine
     stall_ms = sum(b - a for a, b in st) / 1e6
+    rig_ms = sum(b - a for a, b in st_rig) / 1e6
     print(f"  {name}: late answers at the server {s['late']} of {s['answered']} "
           f"({100 * s['late'] / s['answered']:.3f} %), {len(machine)} of them inside a stall "
           f"of the server's CPU (the probe saw {len(st)} stalls > 1.5 ms, {stall_ms:.0f} ms "
           f"in all), {server_own} the bridge's own ({100 * server_own / s['answered']:.3f} "
-          f"%); at the rig {r['late']} late, {rig_unexplained} not explained by a stall")
+          f"%); at the rig {r['late']} late, {rig_machine} of them across a stall of either "
+          f"CPU (the stand-in's: {len(st_rig)} stalls, {rig_ms:.0f} ms), {rig_unexplained} "
+          f"not explained by one")
     assert server_own <= LATE_SHARE * s["answered"]
     assert rig_unexplained <= LATE_SHARE * r["ticks"]
 
