@@ -30,6 +30,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from hw.errors import ConfigError
 from hw.params import RigParams
 from hw.references import Ref
 from hw.sim import Meas
@@ -70,6 +71,8 @@ class MpcStats:
     cpu_s (n,): CPU time of this thread in the step, s (wall - cpu is the
     time the OS ran something else: preemption on a shared machine);
     iters (n,), source (n,) (:class:`Source`), cause (n,) (:class:`Cause`).
+    earlier: steps before these that a bounded record (:class:`StepLog`) no
+    longer holds.
     """
 
     solve_s: np.ndarray
@@ -77,6 +80,7 @@ class MpcStats:
     iters: np.ndarray
     source: np.ndarray
     cause: np.ndarray
+    earlier: int = 0
 
     @property
     def n(self) -> int:
@@ -88,6 +92,7 @@ class MpcStats:
         over = self.solve_s > DEADLINE
         out: dict[str, float | int] = {
             "steps": self.n,
+            "steps_not_kept": self.earlier,
             "median_us": float(np.median(s)) if s.size else float("nan"),
             "p99_us": float(np.percentile(s, 99)) if s.size else float("nan"),
             "max_us": float(np.max(s)) if s.size else float("nan"),
@@ -117,6 +122,48 @@ class MpcStats:
         return out
 
 
+class StepLog:
+    """The per-step record of a controller: (source, cause, iterations, wall s, CPU s).
+
+    keep: the newest steps kept, in a ring of that many rows (constant time
+    and memory per step: a rig session of hours at 500 Hz would otherwise grow
+    by ~100 MB an hour); None keeps every step since the reset (offline runs).
+    ``n`` counts every step since the reset, kept or not.
+    """
+
+    def __init__(self, keep: int | None = None):
+        if keep is not None and (int(keep) != keep or keep < 1):
+            raise ConfigError(f"steps to keep must be a whole number >= 1 or None, got {keep}")
+        self.keep = None if keep is None else int(keep)
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0
+        self._rows: list = [] if self.keep is None else [None] * self.keep
+
+    def add(self, row: tuple) -> None:
+        """Record one step: (source, cause, iterations, wall s, CPU s)."""
+        if self.keep is None:
+            self._rows.append(row)
+        else:
+            self._rows[self.n % self.keep] = row
+        self.n += 1
+
+    def rows(self) -> np.ndarray:
+        """(k, 5) the kept steps, oldest first (k = min(n, keep))."""
+        rows = self._rows
+        if self.keep is not None:
+            i = self.n % self.keep
+            rows = rows[:self.n] if self.n <= self.keep else rows[i:] + rows[:i]
+        return np.array(rows, dtype=float).reshape(-1, 5)
+
+    def stats(self) -> MpcStats:
+        rec = self.rows()
+        return MpcStats(solve_s=rec[:, 3], cpu_s=rec[:, 4], iters=rec[:, 2].astype(int),
+                        source=rec[:, 0].astype(int), cause=rec[:, 1].astype(int),
+                        earlier=self.n - rec.shape[0])
+
+
 class MpcController:
     """Linear MPC with move blocking on the report's model, OSQP inside.
 
@@ -126,10 +173,15 @@ class MpcController:
         Parameters the prediction model is built on.
     cfg : MpcConfig
         Mode, horizon, weights, limits and solver settings.
+    keep_steps : int or None
+        Steps whose record :meth:`stats` keeps (the newest; :class:`StepLog`);
+        None: all since the reset.
     """
 
-    def __init__(self, design: RigParams, cfg: MpcConfig | None = None):
+    def __init__(self, design: RigParams, cfg: MpcConfig | None = None,
+                 keep_steps: int | None = None):
         self.cfg = cfg or MpcConfig()
+        self._log = StepLog(keep_steps)
         self.design = design
         self.pred = build(design, self.cfg)
         self.qp = CondensedQp(self.pred, self.cfg)
@@ -161,11 +213,7 @@ class MpcController:
         self._plan: np.ndarray | None = None
         self._plan_t = 0.0
         self._u_prev = np.zeros(2)  # [Vs_tilde, Vd] last applied
-        self._log_t: list[float] = []
-        self._log_cpu: list[float] = []
-        self._log_it: list[int] = []
-        self._log_src: list[int] = []
-        self._log_cause: list[int] = []
+        self._log.reset()
         self.last_source = Source.QP
         self._cold = True
         self._pending = None  # the integrator update of the last answer, not yet done
@@ -192,11 +240,8 @@ class MpcController:
         except Exception:  # noqa: BLE001 - the real-time step must not raise
             self._pending = None
             v, src, cause = self._safe_input(), Source.HOVER, Cause.EXCEPTION
-        self._log_t.append(time.perf_counter() - t0)
-        self._log_cpu.append(time.thread_time() - c0)
-        self._log_it.append(iters)
-        self._log_src.append(int(src))
-        self._log_cause.append(int(cause))
+        self._log.add((int(src), int(cause), iters, time.perf_counter() - t0,
+                       time.thread_time() - c0))
         self.last_source = src
         return v
 
@@ -359,11 +404,9 @@ class MpcController:
 
     # -- reporting -----------------------------------------------------------------
     def stats(self) -> MpcStats:
-        """Solve times, iterations and fallbacks of the steps since :meth:`reset`."""
-        return MpcStats(solve_s=np.array(self._log_t), cpu_s=np.array(self._log_cpu),
-                        iters=np.array(self._log_it),
-                        source=np.array(self._log_src, dtype=int),
-                        cause=np.array(self._log_cause, dtype=int))
+        """Solve times, iterations and fallbacks of the steps since :meth:`reset` (the
+        newest ``keep_steps`` of them)."""
+        return self._log.stats()
 
     def first_move(self, x_hat: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(QP first move, lifted-LQR move), both [Vs_tilde, Vd], for the current

@@ -53,8 +53,13 @@ def _linear(name: str, ctrl) -> server.Stage:
     return server.Stage(name, ctrl.step, ctrl.reset)
 
 
+#: Steps a rig session's controllers keep in their own record (the last minute at
+#: 500 Hz): the session log holds every sample, and a session may last hours.
+KEEP_STEPS = 30_000
+
+
 def _mpc(design: hparams.RigParams) -> server.Stage:
-    ctrl = MpcController(design, MpcConfig())
+    ctrl = MpcController(design, MpcConfig(), keep_steps=KEEP_STEPS)
 
     def step(t, x_hat, r):
         u = ctrl.answer(t, x_hat, r)  # its integrators settle after the send
@@ -80,7 +85,7 @@ CONTROLLERS = {
 def _c_stage(name: str, design: hparams.RigParams) -> server.Stage:
     from mpc.cexport.factory import c_controller
 
-    return _linear(name, c_controller(name, design))
+    return _linear(name, c_controller(name, design, keep_steps=KEEP_STEPS))
 ESTIMATORS = ("encoders", "kalman")
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from hw.errors import ConfigError
 from hw.sim import PLANT_DT
 from mpc.cexport.export import LIB
+from mpc.controller import StepLog
 
 N_COUNTERS = 14
 _perf, _cpu = time.perf_counter, time.thread_time
@@ -75,9 +76,12 @@ class CController:
     ----------
     folder : path
         A built export (``heli-ctrl export --out``, or :func:`mpc.cexport.export.cached_build`).
+    keep_steps : int or None
+        Steps whose record :meth:`stats` keeps (the newest; :class:`mpc.controller.StepLog`);
+        None: all since the reset.
     """
 
-    def __init__(self, folder: str | Path):
+    def __init__(self, folder: str | Path, keep_steps: int | None = None):
         self.folder = Path(folder)
         self.lib = load(self.folder)
         self.info = json.loads((self.folder / "export.json").read_text())
@@ -104,7 +108,7 @@ class CController:
         self._p = {k: v.ctypes.data for k, v in (("x", self._x), ("r", self._r), ("u", self._u),
                                                   ("enc", self._enc), ("imu", self._imu),
                                                   ("ucmd", self._ucmd), ("xo", self._xo))}
-        self._log: list[tuple[int, int, int, float, float]] = []
+        self._log = StepLog(keep_steps)
         self._control = self.lib.heli_ctrl_control
         self._ctxp = ctypes.addressof(self._ctx)
         self._px, self._pr, self._pu = self._p["x"], self._p["r"], self._p["u"]
@@ -116,7 +120,7 @@ class CController:
     # -- protocol --------------------------------------------------------------------
     def reset(self) -> None:
         self.lib.heli_ctrl_reset(self._ctx)
-        self._log = []
+        self._log.reset()
 
     def step(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
         """[Vf, Vb] (2,) V from the estimate x_hat (6,) and the references r (4,)."""
@@ -126,7 +130,7 @@ class CController:
         self._r[:] = r
         self._control(self._ctxp, t, self._px, self._pr, self._pu, self._st)
         st = self.status
-        self._log.append((st.source, st.cause, st.iterations, _perf() - t0, _cpu() - c0))
+        self._log.add((st.source, st.cause, st.iterations, _perf() - t0, _cpu() - c0))
         return self._u.copy()
 
     def step_sensors(self, t: float, encoders: np.ndarray, imu: np.ndarray | None,
@@ -141,7 +145,7 @@ class CController:
             imu_p = p["imu"]
         self.lib.heli_ctrl_step(self._ctx, t, p["enc"], imu_p, p["r"], p["u"], self._st)
         st = self.status
-        self._log.append((st.source, st.cause, st.iterations, 0.0, 0.0))
+        self._log.add((st.source, st.cause, st.iterations, 0.0, 0.0))
         return self._u.copy()
 
     def estimate(self, u: np.ndarray, encoders: np.ndarray, imu: np.ndarray | None) -> np.ndarray:
@@ -178,17 +182,13 @@ class CController:
         return np.array(out[:], dtype=int)
 
     def records(self) -> np.ndarray:
-        """(n, 3) source, cause, iterations of each step since the last reset."""
-        return np.array([r[:3] for r in self._log], dtype=int).reshape(-1, 3)
+        """(n, 3) source, cause, iterations of each (kept) step since the last reset."""
+        return self._log.rows()[:, :3].astype(int)
 
     def stats(self):
         """:class:`mpc.controller.MpcStats` of the steps since the last reset; the times
         are those of the whole call through the binding (wall and thread CPU)."""
-        from mpc.controller import MpcStats
-
-        rec = np.array(self._log, dtype=float).reshape(-1, 5)
-        return MpcStats(solve_s=rec[:, 3], cpu_s=rec[:, 4], iters=rec[:, 2].astype(int),
-                        source=rec[:, 0].astype(int), cause=rec[:, 1].astype(int))
+        return self._log.stats()
 
     def loop_pair(self):
         """(estimator, controller) for :func:`hw.sim.run_loop`: the C estimator in the

@@ -15,8 +15,10 @@ from hw.sim import PLANT_DT
 C_CONTROLLERS = ("mpc-c", "lqri-c", "lqr-c")
 
 
-def c_controller(name: str, design: RigParams, cfg=None, dt: float = PLANT_DT):
-    """The exported C form of controller ``name`` (one of :data:`C_CONTROLLERS`)."""
+def c_controller(name: str, design: RigParams, cfg=None, dt: float = PLANT_DT,
+                 keep_steps: int | None = None):
+    """The exported C form of controller ``name`` (one of :data:`C_CONTROLLERS`);
+    ``keep_steps``: as :class:`~mpc.cexport.binding.CController`'s."""
     from mpc import baseline
     from mpc.cexport.binding import CController
     from mpc.cexport.export import cached_build
@@ -33,4 +35,4 @@ def c_controller(name: str, design: RigParams, cfg=None, dt: float = PLANT_DT):
         py = baseline.LQRI(design)
     else:
         py = baseline.LQR(design)
-    return CController(cached_build(design, py, None))
+    return CController(cached_build(design, py, None), keep_steps=keep_steps)

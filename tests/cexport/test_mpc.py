@@ -175,3 +175,26 @@ def test_a_plan_beyond_the_stops_falls_back_as_in_python(c_ctrl):
     diverged = int(np.sum(cause == 6))  # Cause.DIVERGED = HELI_CAUSE_DIVERGED
     assert diverged > 0 and np.all(py.stats().source[cause == 6] != 0)  # never its own move
     assert c.counters()[6 + 6] == diverged
+
+
+def test_a_bounded_record_keeps_the_newest_steps(c_build):
+    """keep_steps (a rig session of hours) bounds the binding's record, not the steps:
+    the same commands and, for the kept steps, the same record as an unbounded one."""
+    from mpc.cexport.binding import CController
+    from mpc.controller import MpcController
+
+    _sc, _plant, design, _rc = scenario_setup("pitch_large", 1.0)
+    folder = c_build(design, MpcController(design, MpcConfig.lean()))
+    full = CController(folder)
+    u_full, rec_full = [], None
+    r = np.array([0.3, 0.0, 0.0, 0.0])
+    xs = [np.array([0.004 * k, 0.0, -design.e_offset, 0.0, 0.0, 0.0]) for k in range(40)]
+    full.reset()
+    u_full = [full.step(k * 0.002, x, r) for k, x in enumerate(xs)]
+    rec_full = full.records()
+    kept = CController(folder, keep_steps=9)  # the same library: takes the context over
+    kept.reset()
+    u_kept = [kept.step(k * 0.002, x, r) for k, x in enumerate(xs)]
+    np.testing.assert_array_equal(u_kept, u_full)
+    np.testing.assert_array_equal(kept.records(), rec_full[-9:])
+    assert kept.stats().earlier == 31

@@ -9,7 +9,7 @@ from hw import references as R
 from hw import sim
 from hw.errors import ConfigError
 from mpc.baseline import LQR, LQRI, lqri_design
-from mpc.controller import Cause, MpcController, Source
+from mpc.controller import Cause, MpcController, Source, StepLog
 from mpc.design import OSQP_SETTINGS, Mode, MpcConfig, build
 from mpc.qp import SOLVED, SOLVED_INACCURATE
 
@@ -229,3 +229,35 @@ def test_soft_elevation_limit_holds(report):
     # the LQR+I has no elevation limit of its own, but its reference is shaped to
     # the rig's envelope (mpc.envelope): it stays off the upper stop too
     assert np.max(q.signals["x_e"]) < report.e_stop_high
+
+
+def test_a_bounded_step_log_keeps_the_newest_steps_in_order():
+    log = StepLog(keep=4)
+    for k in range(10):
+        log.add((k % 5, 0, k, k * 1e-6, k * 1e-6))
+    assert log.n == 10
+    np.testing.assert_array_equal(log.rows()[:, 2], [6, 7, 8, 9])  # oldest first
+    st = log.stats()
+    assert st.n == 4 and st.earlier == 6 and st.summary()["steps_not_kept"] == 6
+    log.reset()
+    assert log.n == 0 and log.rows().shape == (0, 5)
+    for keep in (0, -1, 2.5):
+        with pytest.raises(ConfigError, match="steps to keep"):
+            StepLog(keep)
+
+
+def test_a_controller_with_a_bounded_record_steps_the_same(report):
+    """keep_steps bounds the record only: commands equal to the bit, the kept record
+    equal to the newest steps of an unbounded one."""
+    full, kept = MpcController(report, MpcConfig()), MpcController(report, MpcConfig(),
+                                                                    keep_steps=7)
+    for c in (full, kept):
+        c.reset()
+    r = np.array([0.3, 0.0, 0.0, 0.0])
+    for k in range(25):
+        x = _x(report, p=0.01 * k, pd=0.0, ed=0.0)
+        np.testing.assert_array_equal(kept.step(k * 0.002, x, r), full.step(k * 0.002, x, r))
+    a, b = full.stats(), kept.stats()
+    assert (b.n, b.earlier, a.n) == (7, 18, 25)
+    np.testing.assert_array_equal(b.iters, a.iters[-7:])
+    np.testing.assert_array_equal(b.source, a.source[-7:])
