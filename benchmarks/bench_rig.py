@@ -9,14 +9,20 @@ real ``heli-rig`` process pair on loopback; all ask for SCHED_FIFO (``--rt``)
 and, on a machine with two CPUs, the stand-in runs on CPU 0, the server (or
 the echo loop) on CPU 1. The generated C controllers (``lqri-c``, ``mpc-c``)
 are flown the same way and printed as extra lines, without targets.
-Prints each figure, the echo's and their ratio, and the machine's load
-average; exit 1 when a target is missed.
+The machine's speed changes from minute to minute when it is shared, so the
+phases are flown in rounds (echo, lqri, mpc, lqri-c, mpc-c, then again) and
+the figures judged are the medians of the rounds' figures. Each round prints
+its phases with the split of the answer's time from the session log: the
+datagram queued in the socket, the controller step (wall and CPU), the rest
+(checks, packing, the send). Prints the machine's load average; exit 1 when
+a target is missed.
 
-    .venv/bin/python benchmarks/bench_rig.py [SECONDS]
+    .venv/bin/python benchmarks/bench_rig.py [SECONDS] [--repeats N]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -31,7 +37,6 @@ from hw.rig import net, stalls
 from hw.rig.server import ServerConfig
 from mpc.rigflight import fly, free_port, run_sim
 
-SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1] != "--echo" else 10.0
 TARGETS = {"lqri": (200.0, 1000.0), "mpc": (400.0, None)}  # us: median, p99
 EXTRA = ("lqri-c", "mpc-c")  # printed beside, no target
 PIN = (os.cpu_count() or 1) >= 2
@@ -63,62 +68,91 @@ def echo_loop(port: int, idle_s: float = 1.0) -> None:
     print(json.dumps(lat))
 
 
-def echo_phase(folder: Path) -> np.ndarray:
+def echo_phase(folder: Path, seconds: float) -> np.ndarray:
     port = free_port()
     proc = subprocess.Popen([sys.executable, __file__, "--echo", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     while "serving" not in (line := proc.stderr.readline()):
         if not line:
             raise RuntimeError("the echo loop did not start")
-    run_sim(folder, port, SECONDS, "--rt", *SIM_CPU)  # an echo is no answer: the rig holds
+    run_sim(folder, port, seconds, "--rt", *SIM_CPU)  # an echo is no answer: the rig holds
     out, _ = proc.communicate(timeout=60)
     return np.array(json.loads(out))
 
 
-def _flight(folder: Path, ctrl: str):
-    f = fly(folder, ctrl, SECONDS, sim_args=["--rt", *SIM_CPU], serve_args=["--rt", *SERVER_CPU])
-    return f.session["lat_us"], f.serve
+def _flight(folder: Path, ctrl: str, seconds: float):
+    f = fly(folder, ctrl, seconds, sim_args=["--rt", *SIM_CPU],
+            serve_args=["--rt", *SERVER_CPU])
+    return f.session, f.serve
 
 
-def main() -> int:
+def _phase_line(name: str, lat: np.ndarray, echo: tuple[float, float], extra: str = "") -> str:
+    med, p99 = np.median(lat), np.percentile(lat, 99)
+    return (f"    {name:7s}: {lat.size} answers, median {med:6.0f} us, p99 {p99:6.0f} us, max "
+            f"{lat.max():7.0f} us; {med / echo[0]:4.1f}x / {p99 / echo[1]:4.1f}x the echo{extra}")
+
+
+def _split(session) -> str:
+    """Where an answer's time went (session-log medians): the datagram waiting in the
+    socket, the controller step (and its CPU time), the rest (checks, packing, send)."""
+    q, st, cpu = (np.median(session[c]) for c in ("queue_us", "step_us", "step_cpu_us"))
+    rest = np.median(session["lat_us"] - session["queue_us"] - session["step_us"])
+    return f"; split: queued {q:.0f}, step {st:.0f} (CPU {cpu:.0f}), rest {rest:.0f} us"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("seconds", nargs="?", type=float, default=10.0, help="seconds per phase")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="rounds of all phases, interleaved (the figures: medians of rounds)")
+    a = ap.parse_args(argv)
+    if a.repeats < 1 or not a.seconds > 0:
+        ap.error("--repeats must be >= 1 and seconds > 0")
     load0 = os.getloadavg()
+    print(f"bench_rig: {a.seconds:.0f} s at 500 Hz per phase, {a.repeats} rounds of the "
+          f"phases in turn, loopback, stand-in rig as client; load average {load0[0]:.2f}")
+    per: dict[str, list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        echo = echo_phase(tmp / "echo")
-        runs = {ctrl: _flight(tmp / ctrl, ctrl) for ctrl in TARGETS}
-        extra = {}
-        for ctrl in EXTRA:
-            try:
-                extra[ctrl] = _flight(tmp / ctrl, ctrl)
-            except RuntimeError as exc:  # no C compiler, or the build failed
-                extra[ctrl] = str(exc).splitlines()[0] if str(exc) else "did not start"
+        for k in range(a.repeats):
+            tmp_k = Path(tmp, str(k))
+            echo = echo_phase(tmp_k / "echo", a.seconds)
+            e = (float(np.median(echo)), float(np.percentile(echo, 99)))
+            per.setdefault("echo", []).append(e)
+            print(f"  round {k + 1}: echo loop: {echo.size} datagrams, median {e[0]:6.0f} us, "
+                  f"p99 {e[1]:6.0f} us, max {echo.max():7.0f} us")
+            for ctrl in (*TARGETS, *EXTRA):
+                try:
+                    session, st = _flight(tmp_k / ctrl, ctrl, a.seconds)
+                except RuntimeError as exc:  # no C compiler, or the build failed
+                    print(f"    {ctrl:7s}: not flown ({str(exc).splitlines()[0]})")
+                    continue
+                lat = session["lat_us"]
+                per.setdefault(ctrl, []).append((float(np.median(lat)),
+                                                 float(np.percentile(lat, 99))))
+                print(_phase_line(ctrl, lat, e, f"; late {st['late']} {st['late_causes']}"
+                                  + _split(session) + f" ({st['scheduler']})"))
     load1 = os.getloadavg()
-    e_med, e_p99 = np.median(echo), np.percentile(echo, 99)
-    print(f"bench_rig: {SECONDS:.0f} s at 500 Hz per phase, loopback, stand-in rig as client; "
-          f"load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end")
-    print(f"  echo loop      : {echo.size} datagrams, median {e_med:6.0f} us, "
-          f"p99 {e_p99:6.0f} us, max {echo.max():7.0f} us")
-
-    def line(ctrl, lat, st):
-        med, p99 = np.median(lat), np.percentile(lat, 99)
-        return (med, p99, f"  server {ctrl:7s}: {lat.size} answers,   median {med:6.0f} us, "
-                          f"p99 {p99:6.0f} us, max {lat.max():7.0f} us; {med / e_med:4.1f}x / "
-                          f"{p99 / e_p99:4.1f}x the echo; late {st['late']} "
-                          f"{st['late_causes']}")
-
+    e_med = float(np.median([m for m, _ in per["echo"]]))
+    e_p99 = float(np.median([p for _, p in per["echo"]]))
+    print(f"medians of the {a.repeats} rounds (load average {load1[0]:.2f} at the end): "
+          f"echo loop median {e_med:.0f} us, p99 {e_p99:.0f} us")
     ok = True
-    for ctrl, (lat, st) in runs.items():
-        med, p99, text = line(ctrl, lat, st)
-        t_med, t_p99 = TARGETS[ctrl]
-        hit = med <= t_med and (t_p99 is None or p99 <= t_p99)
-        ok &= bool(hit)
-        goal = f"median <= {t_med:.0f}" + (f", p99 <= {t_p99:.0f}" if t_p99 else "")
-        print(f"{text}; target {goal} us: {'met' if hit else 'MISSED'} ({st['scheduler']})")
-    for ctrl, res in extra.items():
-        if isinstance(res, str):
-            print(f"  server {ctrl:7s}: not flown ({res})")
+    for ctrl in (*TARGETS, *EXTRA):
+        if ctrl not in per:
+            continue
+        med = float(np.median([m for m, _ in per[ctrl]]))
+        p99 = float(np.median([p for _, p in per[ctrl]]))
+        rng = f"[{min(m for m, _ in per[ctrl]):.0f}, {max(m for m, _ in per[ctrl]):.0f}]"
+        text = (f"  server {ctrl:7s}: median {med:6.0f} us {rng}, p99 {p99:6.0f} us; "
+                f"{med / e_med:4.1f}x / {p99 / e_p99:4.1f}x the echo")
+        if ctrl in TARGETS:
+            t_med, t_p99 = TARGETS[ctrl]
+            hit = med <= t_med and (t_p99 is None or p99 <= t_p99)
+            ok &= bool(hit)
+            goal = f"median <= {t_med:.0f}" + (f", p99 <= {t_p99:.0f}" if t_p99 else "")
+            print(f"{text}; target {goal} us: {'met' if hit else 'MISSED'}")
         else:
-            print(f"{line(ctrl, *res)[2]}; no target (the C step)")
+            print(f"{text}; no target (the C step)")
     return 0 if ok else 1
 
 

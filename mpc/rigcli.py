@@ -186,7 +186,7 @@ def _cmd_sim(a) -> int:
                             noise_angle=a.noise_angle, noise_rate=a.noise_rate, imu=a.imu,
                             watchdog_s=a.watchdog_ms / 1e3,
                             safe=(a.safe_voltage, a.safe_voltage), impair=imp, realtime=a.rt,
-                            cpu=a.cpu, seq0=a.seq0)
+                            cpu=a.cpu, seq0=a.seq0, answer_poll_s=a.answer_poll_us / 1e6)
     if a.out and Path(a.out).exists():
         if not a.force:
             raise ConfigError(f"{a.out}: already exists (use --force to replace it)")
@@ -381,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--force", action="store_true", help="replace --out")
     m.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     m.add_argument("--cpu", type=int, help="pin the stand-in to this CPU")
+    m.add_argument("--answer-poll-us", type=_nonneg, default=600.0,
+                   help="poll for the answer this long after each send before sleeping "
+                        "until it (0: sleep at once, as a blocking receive does)")
     m.add_argument("--seq0", type=_seq, default=0,
                    help="sequence number of the first sample (the u32 counter wraps)")
     m.set_defaults(func=_cmd_sim)

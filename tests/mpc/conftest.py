@@ -20,9 +20,8 @@ def fit_part1(root, n_logs: int = PART1_LOGS, seconds: float = PART1_SECONDS):
     """The README's fit (the MAP fit of the envelope structure) on the first ``n_logs``
     part-1 logs cut to ``seconds``, with the group's IMU logs pinning the elevation offset.
     Returns the FitResult."""
-    from hw import logio
+    from hw import logio, params
     from ident import experiment as xp
-    from hw import params
     from ident import fitting, prior, problem
 
     manifest = json.loads((root / "manifest.json").read_text())

@@ -38,6 +38,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert rigcli.main(["sim", "--duration", "0.1", "--out", str(foreign), "--force"]) == 2
     assert "not a helilab log" in capsys.readouterr().err
     assert foreign.read_text() == "not a log\n"
+    # poll windows: the server's must leave half the period, the stand-in's under one
+    assert rigcli.main(["serve", "--port", str(free_port()), "--poll-us", "1000"]) == 2
+    assert "poll_s must be in [0, period_s / 2" in capsys.readouterr().err
+    assert rigcli.main(["sim", "--duration", "0.1", "--answer-poll-us", "2000"]) == 2
+    assert "answer_poll_s must be in" in capsys.readouterr().err
 
 
 def test_registry_builds_each_chain_with_the_last_resort():
