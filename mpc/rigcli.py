@@ -278,7 +278,9 @@ def _print_stats(path: str, s: dict) -> None:
         print(f"  late (> 2 ms): {late} of {st['answered']} "
               f"({100 * late / max(st['answered'], 1):.3f} %); causes: {causes}")
         rej = ", ".join(f"{k} {v}" for k, v in st["rejected"].items() if v) or "none"
-        print(f"  received {st['received']}, rejected {sum(st['rejected'].values())} ({rej})")
+        print(f"  received {st['received']}, rejected {sum(st['rejected'].values())} ({rej})"
+              + (f"; taken polling {st['polled']}, in a blocking receive {st['blocked']}"
+                 if "polled" in st else ""))
         print(f"  sequence: {st['gaps']} gaps, {st['lost']} lost, {st['stale']} stale "
               f"({st['recovered']} reordered)")
         print(f"  clipped: references {st['ref_clipped']}, voltages {st['v_clipped']}; "

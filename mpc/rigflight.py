@@ -88,14 +88,16 @@ def run_sim(folder: Path, port: int, duration: float, *extra: str) -> tuple[dict
 
 def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=(),
         kill_after: float | None = None, kill_signal=signal.SIGKILL,
-        probe_cpu: int | None | bool = False, rig_probe_cpu: int | None | bool = False
-        ) -> Flight:
+        probe_cpu: int | None | bool = False, rig_probe_cpu: int | None | bool = False,
+        pause_rig: tuple[float, float] | None = None) -> Flight:
     """Serve ``controller`` and fly the stand-in rig against it for ``duration`` s.
 
     ``kill_after``: send ``kill_signal`` to the server that many seconds into
     the flight (the stand-in keeps flying on its own). ``probe_cpu``: run the
     stall probe beside the server on that CPU (None: unpinned; False: none);
-    ``rig_probe_cpu``: another beside the stand-in.
+    ``rig_probe_cpu``: another beside the stand-in. ``pause_rig=(at, seconds)``: stop
+    the stand-in's process (SIGSTOP) that many seconds into the flight, for ``seconds``:
+    a machine that does not run it.
     """
     folder.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -105,7 +107,7 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
         for role, cpu in (("server", probe_cpu), ("rig", rig_probe_cpu)):
             if cpu is not False:
                 probes[role] = start_probe(duration + 30.0, cpu)  # covers the stand-in's start
-        if kill_after is None:
+        if kill_after is None and pause_rig is None:
             sim_stats, sim_rc = run_sim(folder, port, duration, *sim_args)
         else:
             sim = subprocess.Popen([PY, "-m", "mpc.rigcli", "sim", "--port", str(port),
@@ -118,8 +120,14 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
             t0 = time.monotonic()
             while time.monotonic() - t0 < 120 and _logged(folder) < 1:
                 time.sleep(0.05)
-            time.sleep(kill_after)
-            srv.send_signal(kill_signal)
+            if pause_rig is not None:
+                time.sleep(pause_rig[0])
+                sim.send_signal(signal.SIGSTOP)
+                time.sleep(pause_rig[1])
+                sim.send_signal(signal.SIGCONT)
+            if kill_after is not None:
+                time.sleep(kill_after)
+                srv.send_signal(kill_signal)
             out, err = sim.communicate(timeout=duration + 120)
             if not out.strip():
                 raise RuntimeError(f"heli-rig sim failed ({sim.returncode}): {err}")

@@ -81,6 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     sched = net.try_realtime(PROBE_PRIORITY) if a.rt else "SCHED_OTHER"
     print("probing", file=sys.stderr, flush=True)
     stalls = watch(a.seconds)
+    # the watch is over: a SIGTERM now would cut the JSON short (it may be larger than
+    # the pipe's buffer, so the write can wait for the reader)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     print(json.dumps({"scheduler": sched, "cpu": a.cpu, "stalls": stalls}))
     return 0
 

@@ -174,6 +174,10 @@ class RigStats:
     stop_seen: bool = False
     ticks_late: int = 0  # ticks the stand-in itself sent more than 0.5 ms after schedule
     max_tick_late_us: float = 0.0
+    #: ticks sent a whole period or more late (the stand-in was not run): the schedule
+    #: restarts from there, so the plant pauses instead of racing to catch up
+    pauses: int = 0
+    paused_ms: float = 0.0
     scheduler: str = "SCHED_OTHER"
 
     def summary(self) -> dict:
@@ -238,6 +242,7 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
     wd_log = np.zeros(n)
     rtt = np.full(n, np.nan)
     sent_rt = [0] * n  # CLOCK_REALTIME ns each tick's measurement left
+    sent_ns = np.zeros(n)  # the same on the monotonic clock (perf_counter_ns), for the log
     sock = net.open_udp(cfg.host, 0, timeout=None)
     sock.setblocking(False)
     dest = (cfg.host, cfg.port)
@@ -264,10 +269,19 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
         net.wait_until(tick, spin)
         send_ns = time.perf_counter_ns()
         sent_rt[k] = net.realtime_ns()
+        sent_ns[k] = send_ns
         lateness = send_ns - tick
         if lateness > PERIOD_NS // 4:
             st.ticks_late += 1
         st.max_tick_late_us = max(st.max_tick_late_us, lateness / 1e3)
+        if lateness >= PERIOD_NS:
+            # the machine did not run the stand-in for a period or more: a real-time
+            # simulation pauses its plant there (simulated time goes on from where it
+            # stopped) rather than sending the missed ticks back to back, which would
+            # fly the server faster than 500 Hz until caught up
+            t0 += lateness
+            st.pauses += 1
+            st.paused_ms += lateness / 1e6
         xs[k] = stepper.state()
         mx[:] = stepper.sensed()
         meas_fn.call()
@@ -355,7 +369,8 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
     gc.enable()
     gc.unfreeze()
     sock.close()
-    return _to_log(t_grid, xs, sent_meas, us, refs, answered, wd_log, rtt, plant, cfg, st)
+    return _to_log(t_grid, xs, sent_meas, us, refs, answered, wd_log, rtt,
+                   (sent_ns - sent_ns[0]) / 1e6, plant, cfg, st)
 
 
 def _send(sock: socket.socket, data: bytes, dest, st: RigStats) -> None:
@@ -411,7 +426,7 @@ def _late(st: RigStats, seq: int, sent: int, arrival: int) -> None:
         st.late_trips.append([seq, sent, arrival])
 
 
-def _to_log(t, xs, meas, us, refs, answered, wd, rtt, plant, cfg, st) -> Log:
+def _to_log(t, xs, meas, us, refs, answered, wd, rtt, sent_ms, plant, cfg, st) -> Log:
     sig = {nm: meas[:, i] for i, nm in enumerate(MEAS_NAMES)}
     units = {}
     for i in range(xs.shape[1]):
@@ -423,7 +438,9 @@ def _to_log(t, xs, meas, us, refs, answered, wd, rtt, plant, cfg, st) -> Log:
     for i, nm in enumerate(REF_NAMES):
         sig[nm] = refs[:, i]
     sig["answered"], sig["watchdog"], sig["rtt_us"] = answered, wd, rtt
-    units.update({"answered": "1", "watchdog": "1", "rtt_us": "us"})
+    # the wall-clock time each tick was sent (ms from the first): t is the plant's time
+    sig["sent_ms"] = sent_ms
+    units.update({"answered": "1", "watchdog": "1", "rtt_us": "us", "sent_ms": "ms"})
     meta = {"source": "stand-in rig", "rig": plant.name, "plant_dt": PLANT_DT,
             "seed": cfg.seed, "config": {k: v for k, v in asdict(cfg).items()
                                          if k != "references"},

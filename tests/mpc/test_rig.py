@@ -117,7 +117,8 @@ def _report(name, f):
     print(f"\n{name}: {s['answered']} answers, server late {s['late']} "
           f"({100 * s['late'] / s['answered']:.3f} %) causes {s['late_causes']}; rig late "
           f"{r['late']}, missed {r['missed']}, stand-in ticks late {r['ticks_late']} "
-          f"(max {r['max_tick_late_us']:.0f} us); schedulers {s['scheduler']} / "
+          f"(max {r['max_tick_late_us']:.0f} us, paused {r['pauses']} times, "
+          f"{r['paused_ms']:.0f} ms); schedulers {s['scheduler']} / "
           f"{r['scheduler']}; latency median "
           f"{np.median(f.session['lat_us']):.0f} us, p99 "
           f"{np.percentile(f.session['lat_us'], 99):.0f} us")
@@ -225,6 +226,9 @@ def test_stats_command_reads_the_session(lqri_flight, capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["samples"] == lqri_flight.serve["answered"] and s["complete"]
     assert s["link"]["late"] == lqri_flight.serve["late"]
+    # every datagram was taken either way, and the server did poll (--poll-us default)
+    link = s["link"]
+    assert link["polled"] + link["blocked"] == link["received"] and link["polled"] > 0
 
 
 def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, plant_toml,
@@ -324,6 +328,22 @@ def test_killed_server_makes_the_rig_hold_safe_voltages(tmp_path_factory, plant_
     assert 500 <= ses.n <= last + 1 and ses.n % 500 == 0
     print(f"\nkilled server: last answer at sample {last}, safe voltages from sample "
           f"{int(np.flatnonzero(rig['watchdog'])[0])}; session kept {ses.n} samples")
+
+
+def test_a_stalled_stand_in_pauses_its_plant_instead_of_racing(tmp_path_factory, plant_toml):
+    # the machine stops the stand-in for 0.3 s (SIGSTOP): its schedule restarts from
+    # there, so it neither sends the 150 missed ticks back to back nor counts them late
+    f = _flight(tmp_path_factory, plant_toml, "lqri", 4.0, pause_rig=(0.5, 0.3))
+    r, s = f.sim, f.serve
+    assert f.serve_rc == 0 and f.sim_rc == 0
+    assert r["ticks"] == 2000 and r["pauses"] >= 1 and r["paused_ms"] >= 250, r
+    # the schedule only moves later: any 10 ticks in a row span at least 9 periods
+    # (a tick is sent at most a period late before the schedule restarts); racing
+    # through the 150 missed ticks would send ten in about 3 ms
+    sent = f.rig["sent_ms"]
+    assert np.min(sent[10:] - sent[:-10]) >= 9 * 2.0 - 0.5, np.min(sent[10:] - sent[:-10])
+    # the server saw the silence (longer than its 50 ms watchdog) and the flight go on
+    assert s["link_lost"] >= 1 and s["answered"] == 2000
 
 
 def test_sigterm_stops_cleanly_with_safe_voltages(tmp_path_factory, plant_toml):
