@@ -17,7 +17,7 @@ datagram queued in the socket, the controller step (wall and CPU), the rest
 (checks, packing, the send). Prints the machine's load average; exit 1 when
 a target is missed.
 
-    .venv/bin/python benchmarks/bench_rig.py [SECONDS] [--repeats N]
+    .venv/bin/python benchmarks/bench_rig.py [SECONDS] [--repeats N] [--poll-us U]
 """
 
 from __future__ import annotations
@@ -44,14 +44,13 @@ SIM_CPU = ["--cpu", "0"] if PIN else []
 SERVER_CPU = ["--cpu", "1"] if PIN else []
 
 
-def echo_loop(port: int, idle_s: float = 1.0) -> None:
+def echo_loop(port: int, poll_us: float, idle_s: float = 1.0) -> None:
     """Receive and send each datagram back; print the latencies (us) as JSON at the end."""
     stalls.pin(1 if PIN else None)
     print(net.try_realtime(), file=sys.stderr, flush=True)
     sock = net.open_udp("127.0.0.1", port, timeout=0.05)
-    # received as the server receives (its default poll window, ServerConfig.poll_s)
-    cfg = ServerConfig()
-    recv = net.PolledReceiver(sock, int(cfg.period_s * 1e9), int(cfg.poll_s * 1e9))
+    # received as the server receives (its poll window, heli-rig serve --poll-us)
+    recv = net.PolledReceiver(sock, int(ServerConfig().period_s * 1e9), int(poll_us * 1e3))
     print("serving echo", file=sys.stderr, flush=True)
     lat = []
     last = None
@@ -68,21 +67,28 @@ def echo_loop(port: int, idle_s: float = 1.0) -> None:
     print(json.dumps(lat))
 
 
-def echo_phase(folder: Path, seconds: float) -> np.ndarray:
+def echo_phase(folder: Path, seconds: float, poll_us: float) -> np.ndarray:
     port = free_port()
-    proc = subprocess.Popen([sys.executable, __file__, "--echo", str(port)],
+    proc = subprocess.Popen([sys.executable, __file__, "--echo", str(port), str(poll_us)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     while "serving" not in (line := proc.stderr.readline()):
         if not line:
             raise RuntimeError("the echo loop did not start")
-    run_sim(folder, port, seconds, "--rt", *SIM_CPU)  # an echo is no answer: the rig holds
+    # an echo is no answer: the rig holds its voltages
+    run_sim(folder, port, seconds, "--rt", *SIM_CPU, *_sim_poll(poll_us))
     out, _ = proc.communicate(timeout=60)
     return np.array(json.loads(out))
 
 
-def _flight(folder: Path, ctrl: str, seconds: float):
-    f = fly(folder, ctrl, seconds, sim_args=["--rt", *SIM_CPU],
-            serve_args=["--rt", *SERVER_CPU])
+def _sim_poll(poll_us: float) -> list[str]:
+    # the stand-in polls for the answer over twice the server's window: the answer
+    # comes after the measurement's own window and the step
+    return ["--answer-poll-us", str(2 * poll_us)]
+
+
+def _flight(folder: Path, ctrl: str, seconds: float, poll_us: float):
+    f = fly(folder, ctrl, seconds, sim_args=["--rt", *SIM_CPU, *_sim_poll(poll_us)],
+            serve_args=["--rt", *SERVER_CPU, "--poll-us", str(poll_us)])
     return f.session, f.serve
 
 
@@ -105,24 +111,28 @@ def main(argv=None) -> int:
     ap.add_argument("seconds", nargs="?", type=float, default=10.0, help="seconds per phase")
     ap.add_argument("--repeats", type=int, default=3,
                     help="rounds of all phases, interleaved (the figures: medians of rounds)")
+    ap.add_argument("--poll-us", type=float, default=0.0,
+                    help="the server's and the echo's poll window (heli-rig serve --poll-us; "
+                         "the stand-in polls for the answer twice as long); default 0: none")
     a = ap.parse_args(argv)
-    if a.repeats < 1 or not a.seconds > 0:
-        ap.error("--repeats must be >= 1 and seconds > 0")
+    if a.repeats < 1 or not a.seconds > 0 or not 0 <= a.poll_us < 1000:
+        ap.error("--repeats must be >= 1, seconds > 0 and --poll-us in [0, 1000)")
     load0 = os.getloadavg()
     print(f"bench_rig: {a.seconds:.0f} s at 500 Hz per phase, {a.repeats} rounds of the "
-          f"phases in turn, loopback, stand-in rig as client; load average {load0[0]:.2f}")
+          f"phases in turn, loopback, stand-in rig as client, poll window {a.poll_us:.0f} us; "
+          f"load average {load0[0]:.2f}")
     per: dict[str, list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(a.repeats):
             tmp_k = Path(tmp, str(k))
-            echo = echo_phase(tmp_k / "echo", a.seconds)
+            echo = echo_phase(tmp_k / "echo", a.seconds, a.poll_us)
             e = (float(np.median(echo)), float(np.percentile(echo, 99)))
             per.setdefault("echo", []).append(e)
             print(f"  round {k + 1}: echo loop: {echo.size} datagrams, median {e[0]:6.0f} us, "
                   f"p99 {e[1]:6.0f} us, max {echo.max():7.0f} us")
             for ctrl in (*TARGETS, *EXTRA):
                 try:
-                    session, st = _flight(tmp_k / ctrl, ctrl, a.seconds)
+                    session, st = _flight(tmp_k / ctrl, ctrl, a.seconds, a.poll_us)
                 except RuntimeError as exc:  # no C compiler, or the build failed
                     print(f"    {ctrl:7s}: not flown ({str(exc).splitlines()[0]})")
                     continue
@@ -157,7 +167,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 2 and sys.argv[1] == "--echo":
-        echo_loop(int(sys.argv[2]))
+    if len(sys.argv) > 3 and sys.argv[1] == "--echo":
+        echo_loop(int(sys.argv[2]), float(sys.argv[3]))
         sys.exit(0)
     sys.exit(main())

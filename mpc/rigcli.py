@@ -355,9 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--block-rows", type=int, default=500, help="log rows per block")
     s.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     s.add_argument("--cpu", type=int, help="pin the server to this CPU")
-    s.add_argument("--poll-us", type=_nonneg, default=300.0,
+    s.add_argument("--poll-us", type=_nonneg, default=0.0,
                    help="poll the socket this long either side of the next sample's due "
-                        "time instead of sleeping (no wake-up in the latency; 0: never)")
+                        "time instead of sleeping (no wake-up in the latency; for a PC of "
+                        "its own, e.g. 300; default 0: never)")
     s.set_defaults(func=_cmd_serve)
     m = sub.add_parser("sim", help="the stand-in rig on loopback")
     m.add_argument("--params", help="plant parameters (preset or TOML; default report_2019, "
@@ -383,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--force", action="store_true", help="replace --out")
     m.add_argument("--rt", action="store_true", help="ask for SCHED_FIFO priority 10")
     m.add_argument("--cpu", type=int, help="pin the stand-in to this CPU")
-    m.add_argument("--answer-poll-us", type=_nonneg, default=600.0,
+    m.add_argument("--answer-poll-us", type=_nonneg, default=0.0,
                    help="poll for the answer this long after each send before sleeping "
                         "until it (0: sleep at once, as a blocking receive does)")
     m.add_argument("--seq0", type=_seq, default=0,

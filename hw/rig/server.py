@@ -140,7 +140,9 @@ class ServerConfig:
     period; poll_s: the receive polls the socket this long either side of the
     next sample's due time instead of sleeping through it
     (:class:`hw.rig.net.PolledReceiver`: no kernel wake-up in the latency, for
-    up to 2 poll_s / period_s of a CPU); 0 never polls.
+    up to 2 poll_s / period_s of a CPU); 0 (the default) never polls: on a
+    virtual machine whose CPU time is capped, the polling spends the budget
+    and the host then stops the whole machine for milliseconds.
     """
 
     host: str = "127.0.0.1"
@@ -156,7 +158,7 @@ class ServerConfig:
     realtime: bool = False
     cpu: int | None = None
     period_s: float = 0.002
-    poll_s: float = 0.0003
+    poll_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.v_min < self.v_max:

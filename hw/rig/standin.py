@@ -117,7 +117,8 @@ class RigConfig:
     long before each tick instead of sleeping to it; answer_poll_s: the socket
     is polled this long after each send before the stand-in sleeps until the
     answer or the deadline (an answer in that time wakes no process: on a
-    virtual machine a wake-up alone is 50-150 us of the round trip).
+    virtual machine a wake-up alone is 50-150 us of the round trip); 0, the
+    default, sleeps at once, as a blocking receive does.
     """
 
     host: str = "127.0.0.1"
@@ -135,7 +136,7 @@ class RigConfig:
     realtime: bool = False
     cpu: int | None = None
     spin_s: float = 0.0003
-    answer_poll_s: float = 0.0006
+    answer_poll_s: float = 0.0
     seq0: int = 0
 
     def __post_init__(self) -> None:

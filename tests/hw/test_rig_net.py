@@ -7,7 +7,9 @@ on what is received and how (polled or blocked), never on timing figures.
 from __future__ import annotations
 
 import socket
-import threading
+import struct
+import subprocess
+import sys
 import time
 
 import pytest
@@ -22,47 +24,59 @@ PERIOD_NS = 2_000_000
 
 @pytest.fixture()
 def link():
-    rx = net.open_udp("127.0.0.1", 0, timeout=0.05)
+    rx = net.open_udp("127.0.0.1", 0, timeout=2.0)  # the sender's start: an interpreter
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     yield rx, tx
     rx.close()
     tx.close()
 
 
-def _send_every_period(tx, dest, payloads, skip=()):
-    """Send payloads[i] at t0 + i periods (none for i in ``skip``), in a thread."""
-    def run():
-        t0 = time.perf_counter_ns() + 5 * PERIOD_NS
-        for i, p in enumerate(payloads):
-            net.wait_until(t0 + i * PERIOD_NS)
-            if i not in skip:
-                tx.sendto(p, dest)
-    th = threading.Thread(target=run)
-    th.start()
-    return th
+_SENDER = """
+import socket, sys, time
+from hw.rig import net
+port, n, skip = int(sys.argv[1]), int(sys.argv[2]), {int(i) for i in sys.argv[3:]}
+tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+t0 = time.perf_counter_ns() + 20 * 2_000_000
+for i in range(n):
+    net.wait_until(t0 + i * 2_000_000)
+    if i not in skip:
+        tx.sendto(i.to_bytes(4, "little"), ("127.0.0.1", port))
+"""
+
+
+def _send_every_period(rx, n, skip=()):
+    """Datagrams 0..n-1 (4 bytes little-endian), one per period, none for i in ``skip``,
+    from a process of their own (a thread would share the receiver's interpreter lock)."""
+    return subprocess.Popen([sys.executable, "-c", _SENDER, str(rx.getsockname()[1]), str(n),
+                             *map(str, skip)])
+
+
+def _take(recv, n):
+    return [int.from_bytes(recv()[0], "little") for _ in range(n)]
 
 
 def test_periodic_datagrams_are_taken_in_order_and_most_while_polling(link):
-    rx, tx = link
+    rx, _tx = link
     recv = net.PolledReceiver(rx, PERIOD_NS, 300_000)
     n = 200
-    th = _send_every_period(tx, rx.getsockname(), [i.to_bytes(4, "little") for i in range(n)])
-    got = [int.from_bytes(recv()[0], "little") for _ in range(n)]
-    th.join()
+    proc = _send_every_period(rx, n)
+    got = _take(recv, n)
+    assert proc.wait(timeout=30) == 0
     assert got == list(range(n))  # nothing lost, duplicated or reordered by the poll
     assert recv.polled + recv.blocked == n
-    # only the first datagram has no due time; a thread on a shared machine may miss a
-    # window now and then, so a quarter polled is the bar (typically all but one)
-    assert recv.polled >= n // 4, (recv.polled, recv.blocked)
+    # only the first datagram has no due time, but a shared machine that stops either
+    # process for longer than the window makes it miss: 5 % polled is the bar (typically
+    # all but the first)
+    assert recv.polled >= n // 20, (recv.polled, recv.blocked)
 
 
 def test_a_missing_datagram_falls_back_to_the_blocking_receive(link):
-    rx, tx = link
+    rx, _tx = link
     recv = net.PolledReceiver(rx, PERIOD_NS, 200_000)
     n = 12
-    th = _send_every_period(tx, rx.getsockname(), [bytes([i]) for i in range(n)], skip={5})
-    got = [recv()[0][0] for _ in range(n - 1)]
-    th.join()
+    proc = _send_every_period(rx, n, skip={5})
+    got = _take(recv, n - 1)
+    assert proc.wait(timeout=30) == 0
     assert got == [i for i in range(n) if i != 5]
     assert recv.blocked >= 2  # the first one, and the one after the gap (due a period late)
 
@@ -76,19 +90,21 @@ def test_the_stamp_is_the_kernels_and_the_timeout_raises(link):
     assert data == b"x" and addr[0] == "127.0.0.1"
     assert before <= k_ns <= net.realtime_ns()
     assert recv.due == k_ns + PERIOD_NS
+    # the fixture's 2 s receive timeout waits for a sender's start; 50 ms here
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", 0, 50_000))
     t0 = time.perf_counter()
-    with pytest.raises(BlockingIOError):  # nothing more: the socket's 50 ms timeout
+    with pytest.raises(BlockingIOError):  # nothing more: a 50 ms receive timeout
         recv()
     # the window (0.3 ms) then the timeout; 2 s is far above both on any machine
     assert time.perf_counter() - t0 < 2.0
 
 
 def test_a_zero_window_never_polls(link):
-    rx, tx = link
+    rx, _tx = link
     recv = net.PolledReceiver(rx, PERIOD_NS, 0)
-    th = _send_every_period(tx, rx.getsockname(), [b"a", b"b", b"c"])
-    assert [recv()[0] for _ in range(3)] == [b"a", b"b", b"c"]
-    th.join()
+    proc = _send_every_period(rx, 3)
+    assert _take(recv, 3) == [0, 1, 2]
+    assert proc.wait(timeout=30) == 0
     assert (recv.polled, recv.blocked) == (0, 3)
 
 

@@ -31,13 +31,15 @@ def pair():
 
 def _drain_answers(pair, answers, k, seq_k):
     rig, srv = pair
-    sent = net.realtime_ns()  # every tick's measurement "left" before the answers
+    sent = net.realtime_ns()  # the earlier ticks' measurements left before the answers
     for seq, vf in answers:
         srv.sendto(pk.pack_answer(seq, 0, vf, vf), rig.getsockname())
     time.sleep(0.05)  # loopback delivers well within this
     st = standin.RigStats()
     rtt = np.full(k + 1, np.nan)
-    got, stop = standin._drain(rig, k, seq_k, [sent] * (k + 1), st, False,
+    # tick k's measurement counts as sent now: its answer is on time however long the
+    # machine took to deliver the datagrams above
+    got, stop = standin._drain(rig, k, seq_k, [sent] * k + [net.realtime_ns()], st, False,
                                np.random.default_rng(0), 0.0, None, rtt)
     return got, stop, st
 

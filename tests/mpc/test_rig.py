@@ -226,9 +226,9 @@ def test_stats_command_reads_the_session(lqri_flight, capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["samples"] == lqri_flight.serve["answered"] and s["complete"]
     assert s["link"]["late"] == lqri_flight.serve["late"]
-    # every datagram was taken either way, and the server did poll (--poll-us default)
+    # every datagram was taken one way or the other (the default never polls)
     link = s["link"]
-    assert link["polled"] + link["blocked"] == link["received"] and link["polled"] > 0
+    assert link["polled"] + link["blocked"] == link["received"] and link["polled"] == 0
 
 
 def test_loss_and_jitter_keep_the_loop_stable_and_are_counted(tmp_path_factory, plant_toml,
