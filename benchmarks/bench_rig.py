@@ -106,6 +106,12 @@ def _split(session) -> str:
     return f"; split: queued {q:.0f}, step {st:.0f} (CPU {cpu:.0f}), rest {rest:.0f} us"
 
 
+def _of_rounds(rounds: list[tuple[float, float]]) -> tuple[float, float]:
+    """(median, p99) of a phase: the medians over the rounds of each round's figure."""
+    med, p99 = np.median(np.asarray(rounds), axis=0)
+    return float(med), float(p99)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("seconds", nargs="?", type=float, default=10.0, help="seconds per phase")
@@ -142,16 +148,14 @@ def main(argv=None) -> int:
                 print(_phase_line(ctrl, lat, e, f"; late {st['late']} {st['late_causes']}"
                                   + _split(session) + f" ({st['scheduler']})"))
     load1 = os.getloadavg()
-    e_med = float(np.median([m for m, _ in per["echo"]]))
-    e_p99 = float(np.median([p for _, p in per["echo"]]))
+    e_med, e_p99 = _of_rounds(per["echo"])
     print(f"medians of the {a.repeats} rounds (load average {load1[0]:.2f} at the end): "
           f"echo loop median {e_med:.0f} us, p99 {e_p99:.0f} us")
     ok = True
     for ctrl in (*TARGETS, *EXTRA):
         if ctrl not in per:
             continue
-        med = float(np.median([m for m, _ in per[ctrl]]))
-        p99 = float(np.median([p for _, p in per[ctrl]]))
+        med, p99 = _of_rounds(per[ctrl])
         rng = f"[{min(m for m, _ in per[ctrl]):.0f}, {max(m for m, _ in per[ctrl]):.0f}]"
         text = (f"  server {ctrl:7s}: median {med:6.0f} us {rng}, p99 {p99:6.0f} us; "
                 f"{med / e_med:4.1f}x / {p99 / e_p99:4.1f}x the echo")

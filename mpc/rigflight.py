@@ -140,7 +140,7 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
             stalls[role] = json.loads(pout)["stalls"] if pout.strip() else None
     finally:
         for p in (srv, *probes.values()):
-            if p is not None and p.poll() is None:
+            if p.poll() is None:
                 p.kill()
                 p.wait()
     serve_stats = json.loads(out) if out.strip() else None

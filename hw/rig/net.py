@@ -114,11 +114,9 @@ class PolledReceiver:
                     got = _stamped(*recvmsg(self.size, _ANC, dontwait))
                     self.polled += 1
                     break
-                except BlockingIOError:
+                except BlockingIOError:  # (an EINTR is retried inside recvmsg: PEP 475)
                     if realtime_ns() > end:
                         break
-                except InterruptedError:
-                    continue
         if got is None:
             got = recv_stamped(sock, self.size)  # may raise BlockingIOError: the timeout
             self.blocked += 1

@@ -141,8 +141,8 @@ class ServerConfig:
     next sample's due time instead of sleeping through it
     (:class:`hw.rig.net.PolledReceiver`: no kernel wake-up in the latency, for
     up to 2 poll_s / period_s of a CPU); 0 (the default) never polls: on a
-    virtual machine whose CPU time is capped, the polling spends the budget
-    and the host then stops the whole machine for milliseconds.
+    shared virtual machine the host may take the CPU time a poll burns from
+    the machine's share (docs/rig-bridge.md has the figures).
     """
 
     host: str = "127.0.0.1"
