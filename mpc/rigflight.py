@@ -35,8 +35,10 @@ class Flight:
     sim: dict
     serve_rc: int | None
     sim_rc: int
-    stalls: list | None = None  # the probe's [(start, end)] ns CLOCK_REALTIME, if probed
-    rig_stalls: list | None = None  # the same beside the stand-in rig
+    #: the probe's record beside the server (hw.rig.stalls.watch: stalls and yardstick
+    #: marks, ns CLOCK_REALTIME), if probed
+    probe: dict | None = None
+    rig_probe: dict | None = None  # the same beside the stand-in rig
 
 
 def start_probe(seconds: float, cpu: int | None) -> subprocess.Popen:
@@ -133,11 +135,13 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
                 raise RuntimeError(f"heli-rig sim failed ({sim.returncode}): {err}")
             sim_stats, sim_rc = json.loads(out), sim.returncode
         out, err = srv.communicate(timeout=30)
-        stalls = {}
+        records = {}
         for role, probe in probes.items():
             probe.terminate()  # it has seen the whole flight; its SIGTERM ends it early
             pout, _ = probe.communicate(timeout=30)
-            stalls[role] = json.loads(pout)["stalls"] if pout.strip() else None
+            records[role] = json.loads(pout) if pout.strip() else None
+            if records[role] is not None:  # beside the logs, for a look afterwards
+                (folder / f"probe-{role}.json").write_text(pout)
     finally:
         for p in (srv, *probes.values()):
             if p.poll() is None:
@@ -147,7 +151,7 @@ def fly(folder: Path, controller: str, duration: float, sim_args=(), serve_args=
     path = folder / "session.npz"
     session = hlog.load(path) if path.exists() else None
     return Flight(session, hlog.load(folder / "rig.npz"), serve_stats, sim_stats,
-                  srv.returncode, sim_rc, stalls.get("server"), stalls.get("rig"))
+                  srv.returncode, sim_rc, records.get("server"), records.get("rig"))
 
 
 def _logged(folder: Path) -> int:

@@ -218,12 +218,12 @@ class LinkStats:
 
 COLUMNS_BASE = (("t", "seq", "flags") + MEAS_NAMES + IMU_COLUMNS + REF_NAMES
                 + ("Vf", "Vb", "Vs", "Vd", "Vf_ctrl", "Vb_ctrl", "level", "status", "gap",
-                   "lat_us", "queue_us", "step_us", "step_cpu_us"))
+                   "lat_us", "queue_us", "step_us", "step_cpu_us", "rx_unix_s"))
 HAT_COLUMNS = tuple(f"{n}_hat" for n in MEAS_NAMES)
 UNITS = {"seq": "1", "flags": "1", "level": "1", "status": "1", "gap": "1", "Vf_ctrl": "V",
          "Vb_ctrl": "V", "lat_us": "us", "queue_us": "us", "step_us": "us",
-         "step_cpu_us": "us", "imu_gx": "rad/s", "imu_gy": "rad/s", "imu_gz": "rad/s",
-         "imu_ax": "m/s^2", "imu_ay": "m/s^2", "imu_az": "m/s^2"}
+         "step_cpu_us": "us", "rx_unix_s": "s", "imu_gx": "rad/s", "imu_gy": "rad/s",
+         "imu_gz": "rad/s", "imu_ax": "m/s^2", "imu_ay": "m/s^2", "imu_az": "m/s^2"}
 
 
 class Server:
@@ -476,8 +476,10 @@ class Server:
                 first_rx = t_sent
             last_rx = t_sent
             u_prev = np.array([vf, vb])
-            lat_ns = rt_sent - k_ns if k_ns else rt_sent - rt_ret
-            queue_ns = rt_ret - k_ns if k_ns else 0
+            if not k_ns:  # no kernel stamp: the datagram counts from the receive's return
+                k_ns = rt_ret
+            lat_ns = rt_sent - k_ns
+            queue_ns = rt_ret - k_ns
             if lat_ns > LATE_NS:
                 cause = self._late_cause(lat_ns, queue_ns, s1 - s0, c1 - c0)
                 st.late += 1
@@ -488,7 +490,8 @@ class Server:
                 row = (t, seq, flags, *v[pk.F_MEAS],
                        *(v[pk.F_IMU] if flags & _IMU_VALID else no_imu), *rc,
                        vf, vb, vf + vb, vb - vf, uf, ub, level, status, gap,
-                       lat_ns / 1e3, queue_ns / 1e3, (s1 - s0) / 1e3, (c1 - c0) / 1e3)
+                       lat_ns / 1e3, queue_ns / 1e3, (s1 - s0) / 1e3, (c1 - c0) / 1e3,
+                       k_ns / 1e9)
                 if estimator is not None:
                     row += tuple(x_hat.tolist())
                 if log.append(row):

@@ -1,25 +1,36 @@
-"""A stall probe: how long the operating system leaves a real-time process unscheduled.
+"""A stall probe: when the machine did not run a real-time process, or ran it slowly.
 
 On a shared or virtual machine even a process that does nothing but sleep
 0.5 ms at a time under SCHED_FIFO is now and then not run for several
-milliseconds (the host runs something else). A late answer of the server
-that falls inside such a stall of the server's CPU was caused by the
-machine, not by the bridge; the rig-bridge tests run this probe pinned
-beside the server, and another beside the stand-in rig, to tell the two
-apart, and report both.
+milliseconds (the host runs something else), and between those stalls the
+CPU it does get may run several times slower than at other moments of the
+same minute (on the 2-CPU virtual machine of the tests a fixed piece of
+Python took 3-20x its usual CPU time in bursts of tens of ms, while the
+kernel's steal counter did not move). The probe runs pinned beside the
+server (and another beside the stand-in rig) at a priority above theirs
+and records both: every wake-up more than 0.2 ms after its nap ended (a
+stall), and at every wake-up the CPU time of a fixed yardstick (the
+machine's speed). :class:`CpuRecord` holds one CPU's record and says what
+an interval of a loop's time would have been had the machine run the loop
+throughout, at the best speed it showed in the record
+(:meth:`CpuRecord.best_case`). An answer late by the clock but on time by
+that is the machine's; the rig-bridge tests count and print both.
 
-    python -m hw.rig.stalls --seconds 60 --cpu 1 > stalls.json
+    python -m hw.rig.stalls --seconds 60 --cpu 1 --rt > record.json
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import gc
 import json
 import os
 import signal
 import sys
 import time
+
+import numpy as np
 
 from hw.rig import net
 
@@ -39,34 +50,121 @@ def pin(cpu: int | None) -> None:
             pass
 
 
-def watch(seconds: float, threshold_s: float = 0.0015, nap_s: float = 0.0005
-          ) -> list[tuple[int, int]]:
-    """Stalls longer than ``threshold_s`` during ``seconds``: [(start, end)] in ns CLOCK_REALTIME.
+#: The yardstick: a fixed piece of interpreted work, a few us of CPU on a quiet PC
+#: (the probe's own cost is 1-3 % of its CPU at a wake-up every 0.5 ms).
+YARD_N = 60
 
-    Sleeps ``nap_s`` at a time; a wake-up later than the threshold after the
-    previous one is a stall.
+
+def _yardstick() -> int:
+    """CPU ns of one fixed piece of Python work, on this thread."""
+    c0 = time.thread_time_ns()
+    s = 0
+    for i in range(YARD_N):
+        s += i * i
+    return time.thread_time_ns() - c0
+
+
+def watch(seconds: float, excess_s: float = 0.0002, nap_s: float = 0.0005) -> dict:
+    """What the probe saw during ``seconds``: ``{"stalls": [(start, end)], "marks":
+    [(t, yardstick CPU ns)]}``, times in ns CLOCK_REALTIME.
+
+    Sleeps ``nap_s`` at a time; a wake-up more than ``excess_s`` after the nap
+    was due is a stall, from the nap's due end to the wake-up. (A stall that
+    began during the nap counts from the nap's end only: the record never
+    holds more than the probe saw.) The default excess is about twice a
+    SCHED_FIFO wake-up on a quiet virtual machine. After each wake-up it times
+    :func:`_yardstick` (one mark).
     """
     gc.disable()
-    stalls = []
+    stalls, marks = [], []
     end = net.realtime_ns() + int(seconds * 1e9)
-    thr = int(threshold_s * 1e9)
+    nap = int(nap_s * 1e9)
+    thr = nap + int(excess_s * 1e9)
     last = net.realtime_ns()
     try:
         while last < end:
             time.sleep(nap_s)
             now = net.realtime_ns()
             if now - last > thr:
-                stalls.append((last, now))
-            last = now
+                stalls.append((last + nap, now))
+            marks.append((now, _yardstick()))
+            last = net.realtime_ns()
     except KeyboardInterrupt:
         pass  # stopped early (SIGINT/SIGTERM): what was seen so far
     gc.enable()
-    return stalls
+    return {"stalls": stalls, "marks": marks}
 
 
-def inside(t0_ns: int, t1_ns: int, stalls: list[tuple[int, int]], slack_ns: int = 0) -> bool:
-    """True when [t0, t1] overlaps one of ``stalls`` (widened by ``slack_ns``)."""
-    return any(a - slack_ns < t1_ns and t0_ns < b + slack_ns for a, b in stalls)
+class CpuRecord:
+    """One CPU's probe record (:func:`watch`), or several merged, for interval queries.
+
+    ``CpuRecord(a, b, ...)``: each a :func:`watch` dict (or None: nothing
+    seen). Overlapping stalls are merged, so two probes' records of the same
+    stall count once. The machine's speed at a time is the yardstick's CPU
+    time there over its best (10th percentile) in the whole record.
+    """
+
+    def __init__(self, *records):
+        records = [r for r in records if r]
+        spans = sorted((int(a), int(b)) for r in records for a, b in r["stalls"] if b > a)
+        self.starts: list[int] = []
+        self.ends: list[int] = []
+        for a, b in spans:
+            if self.ends and a <= self.ends[-1]:
+                self.ends[-1] = max(self.ends[-1], b)
+            else:
+                self.starts.append(a)
+                self.ends.append(b)
+        self._cum = [0]  # the merged intervals' lengths before each one, ns
+        for a, b in zip(self.starts, self.ends, strict=True):
+            self._cum.append(self._cum[-1] + b - a)
+        marks = sorted((int(t), int(w)) for r in records for t, w in r.get("marks", ()))
+        self.mark_t = [t for t, _ in marks]
+        works = [w for _, w in marks]
+        self.best_ns = float(np.percentile(works, 10)) if works else 0.0
+        # one mark counts at most 20x: a yardstick the host stopped midway is a stall
+        self._slow = (np.clip(np.asarray(works, float) / self.best_ns, 1.0, 20.0)
+                      if works else None)
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @property
+    def total_ns(self) -> int:
+        """All the stalled time of the record, ns."""
+        return self._cum[-1]
+
+    def covered(self, t0: int, t1: int) -> int:
+        """ns of [t0, t1] inside a stall (0 when none overlaps; ends touching do not)."""
+        if t1 <= t0:
+            return 0
+        i = bisect.bisect_right(self.ends, t0)  # the first interval ending after t0
+        j = bisect.bisect_left(self.starts, t1)  # intervals [0, j) start before t1
+        if j <= i:
+            return 0
+        total = self._cum[j] - self._cum[i]
+        return total - max(0, t0 - self.starts[i]) - max(0, self.ends[j - 1] - t1)
+
+    def slowdown(self, t0: int, t1: int, reach_ns: int = 1_000_000) -> float:
+        """How many times slower than its best the machine ran over [t0, t1]: the median
+        of the marks in it, widened by ``reach_ns`` either side so that a short interval
+        has several (1.0 without any). The median: one mark taken on a cache the loop
+        beside it had just filled is slow for the loop's sake, not the machine's; the
+        machine's slow spells last tens of ms, many marks."""
+        if self._slow is None:
+            return 1.0
+        i = bisect.bisect_left(self.mark_t, t0 - reach_ns)
+        j = bisect.bisect_right(self.mark_t, t1 + reach_ns)
+        return float(np.median(self._slow[i:j])) if j > i else 1.0
+
+    def slowdown_quantile(self, q: float) -> float:
+        """The q-quantile of the marks' slowdown over the whole record (1.0 without any)."""
+        return float(np.quantile(self._slow, q)) if self._slow is not None else 1.0
+
+    def best_case(self, t0: int, t1: int) -> float:
+        """[t0, t1] (ns) had the machine run the loop throughout at its best speed: the
+        time less its stalls, over the slowdown of the rest (ns)."""
+        return (t1 - t0 - self.covered(t0, t1)) / self.slowdown(t0, t1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,12 +178,12 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM ends the watch
     sched = net.try_realtime(PROBE_PRIORITY) if a.rt else "SCHED_OTHER"
     print("probing", file=sys.stderr, flush=True)
-    stalls = watch(a.seconds)
+    record = watch(a.seconds)
     # the watch is over: a SIGTERM now would cut the JSON short (it may be larger than
     # the pipe's buffer, so the write can wait for the reader)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    print(json.dumps({"scheduler": sched, "cpu": a.cpu, "stalls": stalls}))
+    print(json.dumps({"scheduler": sched, "cpu": a.cpu, **record}))
     return 0
 
 

@@ -269,8 +269,6 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
         tick = t0 + k * PERIOD_NS
         net.wait_until(tick, spin)
         send_ns = time.perf_counter_ns()
-        sent_rt[k] = net.realtime_ns()
-        sent_ns[k] = send_ns
         lateness = send_ns - tick
         if lateness > PERIOD_NS // 4:
             st.ticks_late += 1
@@ -305,6 +303,11 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
             flags |= pk.Flag.WATCHDOG
         seq = pk.seq_add(cfg.seq0, k)
         data = pk.pack_measurement(seq, flags, k * PLANT_DT, y, y_imu, refs[k])
+        # the round trip and the answer's deadline count from here, the datagram ready:
+        # the stand-in's own sensing and packing (Python, 0.1-0.3 ms) are not the link's
+        out_ns = time.perf_counter_ns()
+        sent_rt[k] = net.realtime_ns()
+        sent_ns[k] = out_ns
         draw = link_rng.random()
         if draw < imp.loss:
             st.dropped.append(seq)
@@ -312,7 +315,7 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
             held, held_k = data, k
         else:
             delay = imp.latency_s + (link_rng.random() * imp.jitter_s if imp.jitter_s else 0.0)
-            due = send_ns + int(delay * 1e9)
+            due = out_ns + int(delay * 1e9)
             if delay > 0:
                 heapq.heappush(pending, (due, order, data))
                 order += 1
@@ -326,8 +329,8 @@ def run(plant: RigParams, cfg: RigConfig, stepper=None) -> Log:
                 held = None
         # the answer is judged against its own send time: when the stand-in itself
         # fell behind (preempted), that is its fault, counted in ticks_late
-        deadline = max(tick, send_ns) + PERIOD_NS
-        poll_end = send_ns + poll
+        deadline = out_ns + PERIOD_NS
+        poll_end = out_ns + poll
         got = None
         while True:
             now = time.perf_counter_ns()

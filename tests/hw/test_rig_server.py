@@ -6,17 +6,22 @@ test here, its decisions are); the client is a plain UDP socket.
 
 from __future__ import annotations
 
+import json
 import math
+import signal
 import socket
+import subprocess
+import sys
 import threading
+import time
 
 import numpy as np
 import pytest
 
 from hw import log as hlog
 from hw import model, params
+from hw.rig import net, server, stalls
 from hw.rig import packet as pk
-from hw.rig import server
 
 PLANT = params.preset("report_2019")
 MEAS = [0.0, 0.0, -0.1, 0.0, 0.0, 0.0]
@@ -191,15 +196,59 @@ def test_budgets_stop_the_loop_by_themselves():
     assert srv.stats.link_lost == 1  # the 50 ms watchdog saw the silence first
 
 
-def test_stall_intervals_overlap():
-    from hw.rig import stalls
+def test_a_probe_record_measures_stalls_and_slowdown():
+    rec = stalls.CpuRecord({"stalls": [(100, 200), (500, 900)]},
+                           {"stalls": [(150, 250), (1000, 1000)]}, None)
+    assert len(rec) == 2 and rec.total_ns == 150 + 400  # merged; the empty one dropped
+    assert rec.covered(150, 160) == 10 and rec.covered(50, 120) == 20
+    assert rec.covered(0, 2000) == 550 and rec.covered(240, 600) == 10 + 100
+    assert rec.covered(850, 1000) == 50
+    assert rec.covered(250, 500) == 0  # touching the ends is not overlapping
+    assert rec.covered(300, 200) == 0 and stalls.CpuRecord().covered(0, 10) == 0
+    assert rec.slowdown(0, 10**9) == 1.0  # no marks: full speed
+    ms = 1_000_000
+    # marks every 0.5 ms: the yardstick at 1000 ns, 3x slower between 10 and 12 ms
+    marks = [(k * ms // 2, 3000 if 20 <= k <= 24 else 1000) for k in range(100)]
+    rec = stalls.CpuRecord({"stalls": [(ms, ms + 400_000)], "marks": marks})
+    assert rec.best_ns == 1000 and rec.slowdown_quantile(0.5) == 1.0
+    assert rec.slowdown(30 * ms, 31 * ms) == 1.0
+    assert rec.slowdown(10 * ms, 12 * ms, reach_ns=0) == 3.0
+    assert rec.slowdown(10 * ms, 12 * ms) == 3.0  # widened by 1 ms: 5 of 9 marks slow
+    assert rec.slowdown(9 * ms, 10 * ms) == 1.0  # 2 of 7: the median is not slowed
+    marks[40] = (20 * ms, 50_000)  # one mark far off: a stall inside the yardstick
+    assert stalls.CpuRecord({"stalls": [], "marks": marks}).slowdown_quantile(1.0) == 20.0
+    # a 2.3 ms answer with 0.4 ms of it stalled would have kept 2 ms; a 2.5 ms one not
+    lim = 2 * ms
+    assert rec.best_case(0, 2_300_000) <= lim < rec.best_case(0, 2_500_000)
+    # 2 ms at a third of the speed are 0.67 ms at its best; 6 ms mostly at full speed not
+    assert rec.best_case(10 * ms, 16 * ms) == 6 * ms
+    assert stalls.CpuRecord({"stalls": [], "marks": marks}).best_case(
+        10 * ms, 12 * ms) == pytest.approx(2 * ms / 3)
 
-    st = [(100, 200), (500, 900)]
-    assert stalls.inside(150, 160, st) and stalls.inside(50, 120, st)
-    assert stalls.inside(850, 1000, st)
-    assert not stalls.inside(200, 500, st)  # touching the ends is not overlapping
-    assert not stalls.inside(950, 990, st) and stalls.inside(950, 990, st, slack_ns=60)
-    assert not stalls.inside(0, 10, [])
+
+def test_the_stall_probe_records_what_it_was_not_run():
+    """A real probe at SCHED_OTHER beside a SIGSTOP: the stop shows as one stall."""
+    p = subprocess.Popen([sys.executable, "-m", "hw.rig.stalls", "--seconds", "1.5"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "probing" in p.stderr.readline()
+        time.sleep(0.4)
+        t0 = net.realtime_ns()
+        p.send_signal(signal.SIGSTOP)
+        time.sleep(0.2)
+        p.send_signal(signal.SIGCONT)
+        t1 = net.realtime_ns()
+        out, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    raw = json.loads(out)
+    rec = stalls.CpuRecord(raw)
+    # the stop is inside the record (less the nap it began in), nothing far outside it
+    around = (t0 - 1_000_000, t1 + 1_000_000)
+    assert 0.2e9 - 1_000_000 <= rec.covered(*around) <= t1 - t0 + 2_000_000
+    # a yardstick mark at nearly every wake-up of the 1.3 s it ran
+    assert len(raw["marks"]) > 1000 and rec.best_ns > 0
 
 
 def test_a_stage_settles_after_its_answer_is_sent():

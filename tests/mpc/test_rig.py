@@ -19,6 +19,7 @@ import pytest
 from hw import params, sim
 from hw.rig import packet as pk
 from hw.rig import stalls
+from hw.rig.server import LATE_NS
 from hw.rig.standin import SensorNoise
 from ident import cli as ident_cli
 from mpc import baseline, rigcli
@@ -78,30 +79,52 @@ def mpc_flight(tmp_path_factory, plant_toml):
 def _check_late(name, f):
     """At most 0.1 % of the answers late for a reason of the bridge's own.
 
-    A late answer whose time at the server overlaps a stall of the server's CPU
-    (the probe beside it, at a priority above the server's, was not run either)
-    was late because of the machine. At the rig, a late answer is the machine's
-    when its round trip (the measurement's send to the answer's arrival)
-    overlaps a stall of either CPU. Both are counted and printed apart.
+    Each late answer is held against the probes (hw.rig.stalls, above the
+    loops' priority on their CPUs): the stalls, when the CPU was given to
+    nothing at the loops' priority, and the yardstick, how much slower than its
+    best in the flight the CPU ran. At the server the answer's time is [kernel
+    arrival, answer sent] on the server's CPU; at the rig the round trip splits
+    at the server's arrival stamp into the stand-in's send path (its CPU) and
+    the server's part (the server's CPU). A late answer is the machine's when,
+    run throughout at the machine's best speed (CpuRecord.best_case), it would
+    have kept the 2 ms. Both sides are counted and printed, with the split of
+    what is left.
     """
-    s, r = f.serve, f.sim
-    st, st_rig = f.stalls or [], f.rig_stalls or []
-    machine = {x[0] for x in s["late_samples"]
-               if stalls.inside(x[3], x[3] + int(x[1] * 1e3), st)}
-    server_own = s["late"] - len(machine)
-    rig_machine = sum(1 for seq, sent, arrival in r["late_trips"]
-                      if seq in machine or stalls.inside(sent, arrival, st + st_rig))
-    rig_unexplained = r["late"] - rig_machine
-    stall_ms = sum(b - a for a, b in st) / 1e6
-    rig_ms = sum(b - a for a, b in st_rig) / 1e6
+    s, r, ses = f.serve, f.sim, f.session
+    srv_cpu = stalls.CpuRecord(f.probe)
+    rig_cpu = stalls.CpuRecord(f.rig_probe) if f.rig_probe is not None else srv_cpu
+    lat_ns = np.round(ses["lat_us"] * 1e3).astype(np.int64)
+    rx_ns = np.round(ses["rx_unix_s"] * 1e9).astype(np.int64)
+    late = np.flatnonzero(lat_ns > LATE_NS)
+    assert late.size == s["late"]  # the log holds every answer the counters count
+    server_own = [(int(ses["seq"][i]), round(lat_ns[i] / 1e3),
+                   round(srv_cpu.covered(rx_ns[i], rx_ns[i] + lat_ns[i]) / 1e3),
+                   round(srv_cpu.slowdown(rx_ns[i], rx_ns[i] + lat_ns[i]), 1)) for i in late
+                  if srv_cpu.best_case(rx_ns[i], rx_ns[i] + lat_ns[i]) > LATE_NS]
+    row = {int(q): i for i, q in enumerate(ses["seq"])}
+    rig_own = []
+    for seq, sent, arrival in r["late_trips"]:
+        i = row[seq]
+        rx = int(rx_ns[i])
+        if rig_cpu.best_case(sent, rx) + srv_cpu.best_case(rx, arrival) > LATE_NS:
+            rig_own.append((seq, round((rx - sent) / 1e3), round(lat_ns[i] / 1e3),
+                            round((arrival - rx - lat_ns[i]) / 1e3)))
+    unrecorded = r["late"] - len(r["late_trips"])  # beyond the first 1000: counted as own
+    rig_unexplained = len(rig_own) + unrecorded
     print(f"  {name}: late answers at the server {s['late']} of {s['answered']} "
-          f"({100 * s['late'] / s['answered']:.3f} %), {len(machine)} of them inside a stall "
-          f"of the server's CPU (the probe saw {len(st)} stalls > 1.5 ms, {stall_ms:.0f} ms "
-          f"in all), {server_own} the bridge's own ({100 * server_own / s['answered']:.3f} "
-          f"%); at the rig {r['late']} late, {rig_machine} of them across a stall of either "
-          f"CPU (the stand-in's: {len(st_rig)} stalls, {rig_ms:.0f} ms), {rig_unexplained} "
-          f"not explained by one")
-    assert server_own <= LATE_SHARE * s["answered"]
+          f"({100 * s['late'] / s['answered']:.3f} %), {s['late'] - len(server_own)} of them "
+          f"on time but for the machine (the server's CPU: {len(srv_cpu)} stalls, "
+          f"{srv_cpu.total_ns / 1e6:.0f} ms in all, slowdown p99 "
+          f"{srv_cpu.slowdown_quantile(0.99):.1f}), {len(server_own)} the bridge's own "
+          f"({100 * len(server_own) / s['answered']:.3f} %); at the rig {r['late']} late, "
+          f"{r['late'] - rig_unexplained} on time but for the machine (the stand-in's CPU: "
+          f"{len(rig_cpu)} stalls, {rig_cpu.total_ns / 1e6:.0f} ms), {rig_unexplained} not "
+          f"explained by it")
+    if server_own:
+        print(f"  the bridge's own [seq, us, stalled us, slowdown]: {server_own[:12]}")
+    if rig_own:
+        print(f"  unexplained at the rig [seq, send path us, server us, back us]: {rig_own[:12]}")
+    assert len(server_own) <= LATE_SHARE * s["answered"]
     assert rig_unexplained <= LATE_SHARE * r["ticks"]
 
 
@@ -299,14 +322,23 @@ def test_sequence_numbers_wrap_with_loss_and_reorders_counted_right(tmp_path_fac
     step = np.diff(seqs) % pk.SEQ_MOD  # each row newer than the one before (RFC 1982)
     assert ((step >= 1) & (step < 2**31)).all()
     assert (seqs >= seq0).sum() > 900 and (seqs < 1000).sum() > 900  # both sides of the wrap
-    # the stand-in applies its answers on both sides of the wrap (each sample lost or
-    # reordered on the way is one without an answer; 5 % of the rest allowed late on a
-    # loaded machine)
+    # the stand-in matches its answers on both sides of the wrap: every sample that was
+    # neither lost nor reordered on the way got its own answer back, applied in its tick
+    # or counted late (the timed flights judge the lateness; the last ticks' answers may
+    # come after the stand-in's end)
     gone = np.zeros(rig.n, bool)
     gone[[(q - seq0) % pk.SEQ_MOD for q in r["dropped"] + r["reordered"]]] = True
-    for part in (slice(0, 1000), slice(1000, None)):
+    late = np.zeros(rig.n, bool)
+    assert len(r["late_seqs"]) == r["late"]  # all recorded (fewer than 1000)
+    late[[(q - seq0) % pk.SEQ_MOD for q in r["late_seqs"]]] = True
+    back = rig["answered"].astype(bool) | late
+    for part in (slice(0, 1000), slice(1000, rig.n - 5)):
         kept = ~gone[part]
-        assert rig["answered"][part][kept].mean() > 0.95, part
+        print(f"  ticks {part.start}-{part.stop}: {kept.sum()} answers due, "
+              f"{int(rig['answered'][part][kept].sum())} applied, {int(late[part][kept].sum())} "
+              f"late")
+        assert back[part][kept].all(), part
+        assert rig["answered"][part][kept].mean() > 0.5, part
 
 
 def test_killed_server_makes_the_rig_hold_safe_voltages(tmp_path_factory, plant_toml):
