@@ -218,11 +218,13 @@ class LinkStats:
 
 COLUMNS_BASE = (("t", "seq", "flags") + MEAS_NAMES + IMU_COLUMNS + REF_NAMES
                 + ("Vf", "Vb", "Vs", "Vd", "Vf_ctrl", "Vb_ctrl", "level", "status", "gap",
-                   "lat_us", "queue_us", "step_us", "step_cpu_us", "rx_unix_s"))
+                   "lat_us", "queue_us", "step_us", "step_cpu_us", "rx_unix_s",
+                   "ready_unix_s", "cpu_ready_us", "cpu_sent_us"))
 HAT_COLUMNS = tuple(f"{n}_hat" for n in MEAS_NAMES)
 UNITS = {"seq": "1", "flags": "1", "level": "1", "status": "1", "gap": "1", "Vf_ctrl": "V",
          "Vb_ctrl": "V", "lat_us": "us", "queue_us": "us", "step_us": "us",
-         "step_cpu_us": "us", "rx_unix_s": "s", "imu_gx": "rad/s", "imu_gy": "rad/s",
+         "step_cpu_us": "us", "rx_unix_s": "s", "ready_unix_s": "s",
+         "cpu_ready_us": "us", "cpu_sent_us": "us", "imu_gx": "rad/s", "imu_gy": "rad/s",
          "imu_gz": "rad/s", "imu_ax": "m/s^2", "imu_ay": "m/s^2", "imu_az": "m/s^2"}
 
 
@@ -364,7 +366,10 @@ class Server:
         settles = [s.settle for s in self.chain]
         log = self.log
         no_imu = (math.nan,) * 6
+        c_start = thread_ns()
         while not self._stop.is_set():
+            rt_ready = rt()  # the loop is free for the next datagram (before the latency)
+            c_ready = thread_ns()
             try:
                 data, addr, k_ns = recv()
             except BlockingIOError:  # the socket's timeout: nothing arrived
@@ -446,6 +451,7 @@ class Server:
             except OSError:
                 pass
             rt_sent = rt()
+            c_sent = thread_ns()
             # --- after the answer: counters, timing, the log row ---
             t_sent = perf()
             st.answered += 1
@@ -491,7 +497,8 @@ class Server:
                        *(v[pk.F_IMU] if flags & _IMU_VALID else no_imu), *rc,
                        vf, vb, vf + vb, vb - vf, uf, ub, level, status, gap,
                        lat_ns / 1e3, queue_ns / 1e3, (s1 - s0) / 1e3, (c1 - c0) / 1e3,
-                       k_ns / 1e9)
+                       k_ns / 1e9, rt_ready / 1e9, (c_ready - c_start) / 1e3,
+                       (c_sent - c_start) / 1e3)
                 if estimator is not None:
                     row += tuple(x_hat.tolist())
                 if log.append(row):

@@ -12,8 +12,8 @@ and records both: every wake-up more than 0.2 ms after its nap ended (a
 stall), and at every wake-up the CPU time of a fixed yardstick (the
 machine's speed). :class:`CpuRecord` holds one CPU's record and says what
 an interval of a loop's time would have been had the machine run the loop
-throughout, at the best speed it showed in the record
-(:meth:`CpuRecord.best_case`). An answer late by the clock but on time by
+throughout, at the speed it usually showed in the record
+(:meth:`CpuRecord.usual_case`). An answer late by the clock but on time by
 that is the machine's; the rig-bridge tests count and print both.
 
     python -m hw.rig.stalls --seconds 60 --cpu 1 --rt > record.json
@@ -101,7 +101,9 @@ class CpuRecord:
     ``CpuRecord(a, b, ...)``: each a :func:`watch` dict (or None: nothing
     seen). Overlapping stalls are merged, so two probes' records of the same
     stall count once. The machine's speed at a time is the yardstick's CPU
-    time there over its best (10th percentile) in the whole record.
+    time there over its median in the whole record (its usual speed; the 10th
+    percentile is no baseline: a mark after the loop beside it filled the cache is
+    slower than one after an idle spell, 1.9x at the median in an MPC flight).
     """
 
     def __init__(self, *records):
@@ -121,9 +123,9 @@ class CpuRecord:
         marks = sorted((int(t), int(w)) for r in records for t, w in r.get("marks", ()))
         self.mark_t = [t for t, _ in marks]
         works = [w for _, w in marks]
-        self.best_ns = float(np.percentile(works, 10)) if works else 0.0
+        self.usual_ns = float(np.median(works)) if works else 0.0
         # one mark counts at most 20x: a yardstick the host stopped midway is a stall
-        self._slow = (np.clip(np.asarray(works, float) / self.best_ns, 1.0, 20.0)
+        self._slow = (np.clip(np.asarray(works, float) / self.usual_ns, 1.0, 20.0)
                       if works else None)
 
     def __len__(self) -> int:
@@ -146,7 +148,7 @@ class CpuRecord:
         return total - max(0, t0 - self.starts[i]) - max(0, self.ends[j - 1] - t1)
 
     def slowdown(self, t0: int, t1: int, reach_ns: int = 1_000_000) -> float:
-        """How many times slower than its best the machine ran over [t0, t1]: the median
+        """How many times slower than usual the machine ran over [t0, t1]: the median
         of the marks in it, widened by ``reach_ns`` either side so that a short interval
         has several (1.0 without any). The median: one mark taken on a cache the loop
         beside it had just filled is slow for the loop's sake, not the machine's; the
@@ -161,10 +163,60 @@ class CpuRecord:
         """The q-quantile of the marks' slowdown over the whole record (1.0 without any)."""
         return float(np.quantile(self._slow, q)) if self._slow is not None else 1.0
 
-    def best_case(self, t0: int, t1: int) -> float:
-        """[t0, t1] (ns) had the machine run the loop throughout at its best speed: the
+    def usual_case(self, t0: int, t1: int) -> float:
+        """[t0, t1] (ns) had the machine run the loop throughout at its usual speed: the
         time less its stalls, over the slowdown of the rest (ns)."""
         return (t1 - t0 - self.covered(t0, t1)) / self.slowdown(t0, t1)
+
+
+def usual_latency(rx_ns, ready_ns, recv_ns, sent_ns, record: CpuRecord, cpu_ready_ns=None,
+                  cpu_sent_ns=None) -> np.ndarray:
+    """Each answer's latency had the machine run the server throughout at its usual speed
+    and without its stalls (ns, shape (n,)), the server's queue replayed in order.
+
+    Per answered datagram i (ns, each shape (n,), in the order served): ``rx``
+    its kernel arrival, ``ready`` when the loop entered the receive that
+    returned it, ``recv`` when that receive returned, ``sent`` when its answer
+    left (CLOCK_REALTIME: the session's ``rx_unix_s``, ``ready_unix_s``, ``rx +
+    queue_us``, ``rx + lat_us``); ``cpu_ready``, ``cpu_sent``: the loop
+    thread's CPU time at ``ready`` and ``sent`` (``cpu_ready_us``,
+    ``cpu_sent_us``), if logged. A datagram that arrives while the loop still
+    works on an earlier one waits for it; after a stall the datagrams the
+    stall held back wait for each other, so their latency is the stall's doing
+    even where the stall itself is over. The replay keeps the arrivals as they
+    were; the wake-up (from the later of the datagram and the free loop to
+    the receive's return) takes its :meth:`CpuRecord.usual_case` time, and each
+    piece of the loop's own work (ready to send, send to the next ready) the
+    lesser of that and its thread CPU time over the slowdown there: the host
+    also takes the CPU in slices too short for the probe to see (the step's
+    wall time twice its CPU time), and the CPU clock does not count them. (Time
+    the loop spent blocked in the kernel is not CPU time either: the loop
+    blocks nowhere but in its receive.)
+    """
+    rx, ready, recv, sent = (np.asarray(a, dtype=np.int64) for a in (rx_ns, ready_ns, recv_ns,
+                                                                       sent_ns))
+    cpu = cpu_ready_ns is not None and cpu_sent_ns is not None
+    if cpu:
+        c_ready, c_sent = np.asarray(cpu_ready_ns, float), np.asarray(cpu_sent_ns, float)
+
+    def work(t0, t1, c):
+        wall = record.usual_case(t0, t1)
+        return min(wall, c / record.slowdown(t0, t1)) if cpu else wall
+
+    out = np.empty(rx.size)
+    free = -np.inf  # when the replayed loop is free for the next datagram
+    for i in range(rx.size):
+        wake = record.usual_case(max(int(rx[i]), int(ready[i])), int(recv[i]))
+        start = max(float(rx[i]), free) + wake
+        send = start + work(int(recv[i]), int(sent[i]),
+                            c_sent[i] - c_ready[i] if cpu else 0.0)
+        out[i] = send - rx[i]
+        after = 0.0
+        if i + 1 < rx.size and ready[i + 1] > sent[i]:
+            after = work(int(sent[i]), int(ready[i + 1]),
+                         c_ready[i + 1] - c_sent[i] if cpu else 0.0)
+        free = send + after
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -210,7 +210,7 @@ def test_a_probe_record_measures_stalls_and_slowdown():
     # marks every 0.5 ms: the yardstick at 1000 ns, 3x slower between 10 and 12 ms
     marks = [(k * ms // 2, 3000 if 20 <= k <= 24 else 1000) for k in range(100)]
     rec = stalls.CpuRecord({"stalls": [(ms, ms + 400_000)], "marks": marks})
-    assert rec.best_ns == 1000 and rec.slowdown_quantile(0.5) == 1.0
+    assert rec.usual_ns == 1000 and rec.slowdown_quantile(0.5) == 1.0
     assert rec.slowdown(30 * ms, 31 * ms) == 1.0
     assert rec.slowdown(10 * ms, 12 * ms, reach_ns=0) == 3.0
     assert rec.slowdown(10 * ms, 12 * ms) == 3.0  # widened by 1 ms: 5 of 9 marks slow
@@ -219,10 +219,10 @@ def test_a_probe_record_measures_stalls_and_slowdown():
     assert stalls.CpuRecord({"stalls": [], "marks": marks}).slowdown_quantile(1.0) == 20.0
     # a 2.3 ms answer with 0.4 ms of it stalled would have kept 2 ms; a 2.5 ms one not
     lim = 2 * ms
-    assert rec.best_case(0, 2_300_000) <= lim < rec.best_case(0, 2_500_000)
-    # 2 ms at a third of the speed are 0.67 ms at its best; 6 ms mostly at full speed not
-    assert rec.best_case(10 * ms, 16 * ms) == 6 * ms
-    assert stalls.CpuRecord({"stalls": [], "marks": marks}).best_case(
+    assert rec.usual_case(0, 2_300_000) <= lim < rec.usual_case(0, 2_500_000)
+    # 2 ms at a third of the speed are 0.67 ms at the usual speed; 6 ms mostly at full speed not
+    assert rec.usual_case(10 * ms, 16 * ms) == 6 * ms
+    assert stalls.CpuRecord({"stalls": [], "marks": marks}).usual_case(
         10 * ms, 12 * ms) == pytest.approx(2 * ms / 3)
 
 
@@ -248,7 +248,7 @@ def test_the_stall_probe_records_what_it_was_not_run():
     around = (t0 - 1_000_000, t1 + 1_000_000)
     assert 0.2e9 - 1_000_000 <= rec.covered(*around) <= t1 - t0 + 2_000_000
     # a yardstick mark at nearly every wake-up of the 1.3 s it ran
-    assert len(raw["marks"]) > 1000 and rec.best_ns > 0
+    assert len(raw["marks"]) > 1000 and rec.usual_ns > 0
 
 
 def test_a_stage_settles_after_its_answer_is_sent():
@@ -271,3 +271,37 @@ def test_a_stage_settles_after_its_answer_is_sent():
         got.clear()
     _stop(srv, th)
     assert settled == [True, True, True]
+
+
+def test_the_queue_replay_gives_a_stall_its_backlog_and_the_loop_its_own_work():
+    ms = 1_000_000
+    quiet = stalls.CpuRecord()
+    # datagrams every 2 ms, each answered 0.3 ms after it came, 0.1 ms of work after that
+    rx = np.arange(6) * 2 * ms
+    ready = np.r_[-ms, rx[:-1] + 400_000]
+    usual = stalls.usual_latency(rx, ready, rx + 50_000, rx + 300_000, quiet)
+    np.testing.assert_allclose(usual, 300_000)
+    # a 5 ms stall from 2.1 ms: datagrams 1-3 wait, answered back to back after it
+    rec = stalls.CpuRecord({"stalls": [(2_100_000, 7_100_000)]})
+    recv = np.array([50_000, 7_150_000, 7_500_000, 7_850_000, 8_200_000, 10_050_000])
+    sent = recv + 250_000
+    ready = np.r_[-ms, sent[:-1] + 100_000]
+    usual = stalls.usual_latency(rx, ready, recv, sent, rec)
+    assert (sent - rx)[1:4].min() > 2 * ms  # late in the flight, on time in the replay
+    # replayed: 0.1 ms before the stall + 0.05 ms after it, then 0.25 ms of work; the next
+    # two at their arrival (the replayed loop is free by then), 0.25 ms each
+    np.testing.assert_allclose(usual[1:4], [400_000, 250_000, 250_000], atol=1_000)
+    np.testing.assert_allclose(usual[[0, 4, 5]], [300_000, 250_000, 300_000], atol=1_000)
+    # a loop whose own work after an answer takes 4.5 ms keeps the next one waiting in the
+    # replay too: the bridge's own lateness stays
+    ready = np.r_[-ms, rx[:-1] + 4_800_000]
+    recv = np.maximum(rx + 50_000, ready)
+    usual = stalls.usual_latency(rx, ready, recv, recv + 250_000, quiet)
+    np.testing.assert_allclose(usual[1:], 3_050_000, atol=1_000)
+    # a step whose wall time is twice its CPU time (the host took the CPU in slices too
+    # short for the probe) counts at its CPU time, when the loop's CPU clock is logged
+    rx, ready, recv, sent = (np.array([v]) for v in (0, -ms, 50_000, 2_550_000))
+    assert stalls.usual_latency(rx, ready, recv, sent, quiet)[0] == 2_550_000
+    usual = stalls.usual_latency(rx, ready, recv, sent, quiet, np.array([0.0]),
+                                 np.array([1_200_000.0]))
+    assert usual[0] == 50_000 + 1_200_000

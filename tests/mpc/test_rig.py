@@ -79,41 +79,45 @@ def mpc_flight(tmp_path_factory, plant_toml):
 def _check_late(name, f):
     """At most 0.1 % of the answers late for a reason of the bridge's own.
 
-    Each late answer is held against the probes (hw.rig.stalls, above the
-    loops' priority on their CPUs): the stalls, when the CPU was given to
-    nothing at the loops' priority, and the yardstick, how much slower than its
-    best in the flight the CPU ran. At the server the answer's time is [kernel
-    arrival, answer sent] on the server's CPU; at the rig the round trip splits
-    at the server's arrival stamp into the stand-in's send path (its CPU) and
-    the server's part (the server's CPU). A late answer is the machine's when,
-    run throughout at the machine's best speed (CpuRecord.best_case), it would
-    have kept the 2 ms. Both sides are counted and printed, with the split of
-    what is left.
+    The probes (hw.rig.stalls, above the loops' priority on their CPUs) record
+    the stalls, when the CPU was given to nothing at the loops' priority, and
+    the yardstick, how much slower than usual (its median in the flight) the CPU
+    ran. The server's queue is replayed at the usual speed without the stalls
+    (stalls.usual_latency: a stall delays the datagrams it held back after it
+    is over); an answer late in the flight but on time in the replay is the
+    machine's. At the rig the round trip splits at the server's arrival stamp
+    into the stand-in's send path (its CPU, at its usual speed) and the server's
+    replayed part. Both sides are counted and printed, with what is left.
     """
     s, r, ses = f.serve, f.sim, f.session
     srv_cpu = stalls.CpuRecord(f.probe)
     rig_cpu = stalls.CpuRecord(f.rig_probe) if f.rig_probe is not None else srv_cpu
     lat_ns = np.round(ses["lat_us"] * 1e3).astype(np.int64)
     rx_ns = np.round(ses["rx_unix_s"] * 1e9).astype(np.int64)
+    sent_ns = rx_ns + lat_ns
+    usual = stalls.usual_latency(rx_ns, np.round(ses["ready_unix_s"] * 1e9),
+                                 rx_ns + np.round(ses["queue_us"] * 1e3), sent_ns, srv_cpu,
+                                 ses["cpu_ready_us"] * 1e3, ses["cpu_sent_us"] * 1e3)
     late = np.flatnonzero(lat_ns > LATE_NS)
     assert late.size == s["late"]  # the log holds every answer the counters count
-    server_own = [(int(ses["seq"][i]), round(lat_ns[i] / 1e3),
-                   round(srv_cpu.covered(rx_ns[i], rx_ns[i] + lat_ns[i]) / 1e3),
-                   round(srv_cpu.slowdown(rx_ns[i], rx_ns[i] + lat_ns[i]), 1)) for i in late
-                  if srv_cpu.best_case(rx_ns[i], rx_ns[i] + lat_ns[i]) > LATE_NS]
+    server_own = [(int(ses["seq"][i]), round(lat_ns[i] / 1e3), round(usual[i] / 1e3))
+                  for i in late if usual[i] > LATE_NS]
+    by_stalls = sum(1 for i in late  # kept 2 ms once its own stalled time is taken out
+                    if lat_ns[i] - srv_cpu.covered(rx_ns[i], sent_ns[i]) <= LATE_NS)
     row = {int(q): i for i, q in enumerate(ses["seq"])}
     rig_own = []
     for seq, sent, arrival in r["late_trips"]:
         i = row[seq]
-        rx = int(rx_ns[i])
-        if rig_cpu.best_case(sent, rx) + srv_cpu.best_case(rx, arrival) > LATE_NS:
-            rig_own.append((seq, round((rx - sent) / 1e3), round(lat_ns[i] / 1e3),
-                            round((arrival - rx - lat_ns[i]) / 1e3)))
+        if (rig_cpu.usual_case(sent, int(rx_ns[i])) + usual[i]
+                + srv_cpu.usual_case(int(sent_ns[i]), arrival)) > LATE_NS:
+            rig_own.append((seq, round((rx_ns[i] - sent) / 1e3), round(lat_ns[i] / 1e3),
+                            round((arrival - sent_ns[i]) / 1e3)))
     unrecorded = r["late"] - len(r["late_trips"])  # beyond the first 1000: counted as own
     rig_unexplained = len(rig_own) + unrecorded
     print(f"  {name}: late answers at the server {s['late']} of {s['answered']} "
           f"({100 * s['late'] / s['answered']:.3f} %), {s['late'] - len(server_own)} of them "
-          f"on time but for the machine (the server's CPU: {len(srv_cpu)} stalls, "
+          f"on time but for the machine ({by_stalls} by its stalls alone; the server's CPU: "
+          f"{len(srv_cpu)} stalls, "
           f"{srv_cpu.total_ns / 1e6:.0f} ms in all, slowdown p99 "
           f"{srv_cpu.slowdown_quantile(0.99):.1f}), {len(server_own)} the bridge's own "
           f"({100 * len(server_own) / s['answered']:.3f} %); at the rig {r['late']} late, "
@@ -121,7 +125,7 @@ def _check_late(name, f):
           f"{len(rig_cpu)} stalls, {rig_cpu.total_ns / 1e6:.0f} ms), {rig_unexplained} not "
           f"explained by it")
     if server_own:
-        print(f"  the bridge's own [seq, us, stalled us, slowdown]: {server_own[:12]}")
+        print(f"  the bridge's own [seq, us, us at the usual speed]: {server_own[:12]}")
     if rig_own:
         print(f"  unexplained at the rig [seq, send path us, server us, back us]: {rig_own[:12]}")
     assert len(server_own) <= LATE_SHARE * s["answered"]
