@@ -254,6 +254,44 @@ def read(path: str | os.PathLike) -> Log:
     return Log(mat[:, cols.index("t")], sig, dict(header.get("units", {})), meta)
 
 
+def as_applied(log: Log) -> tuple[Log, np.ndarray]:
+    """The session with ``Vf Vb Vs Vd`` as the rig applied them, and the rows whose
+    applied voltages the session cannot tell, (log, unknown (n,) bool).
+
+    A row holds the voltages the server sent; when the next datagram carries
+    the rig's MISSED flag the answer came too late and the rig held the
+    voltages it applied over the tick before, which replace the sent ones
+    (``held`` = 1 in the returned log). When that datagram also carries
+    WATCHDOG, the rig applied its own safe voltages, which only the rig's
+    configuration knows: such rows are unknown, as is a missed row right
+    after a gap (what the rig held came from a sample the session lacks). A
+    log without missed answers comes back as it is, ``held`` all 0.
+    """
+    from hw.rig.packet import Flag  # lazy: packet does not need the log modules
+
+    n = log.n
+    unknown = np.zeros(n, bool)
+    held = np.zeros(n)
+    if n < 2 or not {"flags", "gap", "Vf", "Vb"} <= log.signals.keys():
+        return log, unknown
+    flags = log["flags"].astype(np.int64)
+    follows = np.r_[log["gap"][1:] == 0, False]  # the next row is the very next sample
+    nxt = np.r_[flags[1:], 0]
+    missed = follows & ((nxt & Flag.MISSED) != 0)
+    if not missed.any():
+        return log, unknown
+    vf, vb = log["Vf"].copy(), log["Vb"].copy()
+    gap = log["gap"]
+    for i in np.flatnonzero(missed):  # in order: a held voltage may itself have been held
+        if nxt[i] & Flag.WATCHDOG or i == 0 or gap[i] != 0 or unknown[i - 1]:
+            unknown[i] = True
+        else:
+            vf[i], vb[i], held[i] = vf[i - 1], vb[i - 1], 1.0
+    sig = dict(log.signals) | {"Vf": vf, "Vb": vb, "Vs": vf + vb, "Vd": vb - vf,
+                               "held": held}
+    return Log(log.t, sig, dict(log.units) | {"held": "1"}, dict(log.meta)), unknown
+
+
 def stretches(log: Log, min_s: float = 0.0) -> list[Log]:
     """The gap-free stretches of a session log longer than ``min_s`` seconds, in order.
 
@@ -265,21 +303,29 @@ def stretches(log: Log, min_s: float = 0.0) -> list[Log]:
     is a log of uniform time that :mod:`ident` fits as it fits any log; each
     keeps the session's metadata plus ``stretch`` = [first, last] t, s.
     A log that is not a session, or a session without a gap, comes back as
-    ``[log]``. Raises LogFormatError naming the file and its longest stretch
-    when no stretch is longer than ``min_s``.
+    ``[log]``. The voltages are the ones the rig applied (:func:`as_applied`); a
+    row whose applied voltages are unknown ends its stretch and is left out.
+    Raises LogFormatError naming the file and its longest stretch when no
+    stretch is longer than ``min_s``.
     """
     if log.meta.get("format") != FORMAT or log.n == 0:
         return [log]
     from hw.rig.packet import Status  # lazy: packet does not need the log modules
 
+    log, unknown = as_applied(log)
     new = log["gap"] != 0
     new |= (log["status"].astype(np.int64) & Status.RESTARTED) != 0
+    new |= np.r_[False, unknown[:-1]]  # the row after an unknown one starts afresh
     new[0] = False
-    if not new.any():
+    if not new.any() and not unknown.any():
         return [log]
     starts = np.concatenate([[0], np.flatnonzero(new), [log.n]])
     out, longest = [], (0.0, 0.0)
     for a, b in zip(starts[:-1], starts[1:], strict=True):
+        if unknown[b - 1]:
+            b -= 1  # the stretch ends before the row the session cannot tell
+        if b - a < 2:
+            continue
         t = log.t[a:b]
         span = float(t[-1] - t[0])
         longest = max(longest, (span, float(t[0])))

@@ -135,3 +135,30 @@ def test_stretches_of_a_session_without_gaps_or_of_another_log_are_the_log(tmp_p
     assert session.stretches(whole) == [whole]
     plain = hlog.Log(np.arange(10) * 0.004, {"p": np.zeros(10)})
     assert session.stretches(plain, 100.0) == [plain]
+
+
+def test_a_session_fits_the_voltages_the_rig_applied(tmp_path):
+    """A late answer (MISSED on the next datagram): the rig held its voltages, the fit
+    uses those; under the rig's watchdog (WATCHDOG too) the session cannot tell them."""
+    from hw.rig.packet import Flag, Status
+
+    w = session.SessionWriter(tmp_path / "s.npz", ["t", "seq", "flags", "gap", "status", "Vf",
+                                                    "Vb", "Vs", "Vd"], block_rows=500)
+    flags = {11: Flag.MISSED, 12: Flag.MISSED, 31: Flag.MISSED | Flag.WATCHDOG}
+    for k in range(60):
+        vf, vb = 1.0 + k, 2.0 + k
+        w.append((k * 0.002, k, int(Flag.ARMED | flags.get(k, 0)), 0,
+                  int(Status.RESTARTED) if k == 0 else 0, vf, vb, vf + vb, vb - vf))
+    w.close({})
+    log = hlog.load(tmp_path / "s.npz")
+    applied, unknown = session.as_applied(log)
+    # ticks 10 and 11 were answered late: the rig held tick 9's voltages over both
+    np.testing.assert_array_equal(applied["Vf"][9:13], [10.0, 10.0, 10.0, 13.0])
+    np.testing.assert_array_equal(applied["Vs"][9:13], [21.0, 21.0, 21.0, 27.0])
+    np.testing.assert_array_equal(np.flatnonzero(applied["held"]), [10, 11])
+    np.testing.assert_array_equal(np.flatnonzero(unknown), [30])
+    assert log["Vf"][10] == 11.0  # the loaded log itself is left as it was
+    # the fit's stretches: the unknown row is left out, the rest split around it
+    parts = session.stretches(log)
+    assert [(p["seq"][0], p["seq"][-1]) for p in parts] == [(0, 29), (31, 59)]
+    assert parts[0]["Vf"][10] == 10.0
