@@ -18,10 +18,12 @@ import pytest
 
 from hw import params, sim
 from hw.rig import packet as pk
+from hw.rig import session as rig_session
 from hw.rig import stalls
 from hw.rig.server import LATE_NS
 from hw.rig.standin import SensorNoise
 from ident import cli as ident_cli
+from ident.experiment import WARMUP_S
 from mpc import baseline, rigcli
 from mpc.controller import MpcController
 from mpc.design import MpcConfig
@@ -35,6 +37,11 @@ PLANT = params.preset("report_2019").with_(k_cf=1.0, name="stand-in")
 NOISE = (2e-4, 2e-3)  # rad, rad/s: about an encoder count of a 4096-line encoder
 SEED = 3
 LATE_SHARE = 0.001  # the issue's bar: at most 0.1 % of the answers later than 2 ms
+#: Above this share of a flight stalled on either CPU (the probes' record) the machine is
+#: too loaded for its answers' timing to say anything of the bridge: the judge below was
+#: checked up to 7 % (a 60 s LQR+I flight, every late answer explained); in a suite run
+#: whose host stalled the CPUs for 45-55 % of the flights it could not tell them apart.
+MAX_STALLED = 0.05
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +94,9 @@ def _check_late(name, f):
     is over); an answer late in the flight but on time in the replay is the
     machine's. At the rig the round trip splits at the server's arrival stamp
     into the stand-in's send path (its CPU, at its usual speed) and the server's
-    replayed part. Both sides are counted and printed, with what is left.
+    replayed part. Both sides are counted and printed, with what is left. A flight
+    the machine stalled for more than MAX_STALLED of its time is not judged (skipped,
+    saying how much it was stalled).
     """
     s, r, ses = f.serve, f.sim, f.session
     srv_cpu = stalls.CpuRecord(f.probe)
@@ -95,6 +104,13 @@ def _check_late(name, f):
     lat_ns = np.round(ses["lat_us"] * 1e3).astype(np.int64)
     rx_ns = np.round(ses["rx_unix_s"] * 1e9).astype(np.int64)
     sent_ns = rx_ns + lat_ns
+    flight = (int(rx_ns[0]), int(sent_ns[-1]))
+    srv_ms, rig_ms = srv_cpu.covered(*flight) / 1e6, rig_cpu.covered(*flight) / 1e6
+    if max(srv_ms, rig_ms) * 1e6 > MAX_STALLED * (flight[1] - flight[0]):
+        pytest.skip(f"{name}: the machine stalled the server's CPU {srv_ms / 1e3:.1f} s and "
+                    f"the stand-in's {rig_ms / 1e3:.1f} s of the {ses.n * 0.002:.0f} s "
+                    f"flight ({s['late']} answers late at the server): too loaded to judge "
+                    f"the bridge's timing (at most {MAX_STALLED:.0%})")
     usual = stalls.usual_latency(rx_ns, np.round(ses["ready_unix_s"] * 1e9),
                                  rx_ns + np.round(ses["queue_us"] * 1e3), sent_ns, srv_cpu,
                                  ses["cpu_ready_us"] * 1e3, ses["cpu_sent_us"] * 1e3)
@@ -231,7 +247,12 @@ def test_session_log_fits_and_recovers_the_stand_in_parameters(lqri_flight, tmp_
     ses = lqri_flight.session
     assert np.min(ses["e"]) + PLANT.e_offset < PLANT.e_stop_low
     summary = _fit_recovers_the_stand_in(ses.meta["source"], tmp_path, capsys)
-    assert summary["sources"] == [ses.meta["source"]]  # no gap: one log
+    # no sample lost: one log, unless the machine stalled the link into a restart of the
+    # controllers or the rig's watchdog (then the stretches between)
+    parts = rig_session.stretches(ses, WARMUP_S)
+    assert len(summary["sources"]) == len(parts)
+    if len(parts) == 1:
+        assert summary["sources"] == [ses.meta["source"]]
 
 
 def test_a_session_with_lost_samples_fits_stretch_by_stretch(tmp_path_factory, plant_toml,
