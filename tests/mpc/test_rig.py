@@ -263,13 +263,15 @@ def test_a_session_with_lost_samples_fits_stretch_by_stretch(tmp_path_factory, p
     summary = _fit_recovers_the_stand_in(f.session.meta["source"], tmp_path, capsys)
     # each gap-free stretch longer than the 1 s warm-up is a log of its own
     print(f"  {f.sim['n_dropped']} samples lost: {len(summary['sources'])} stretches fitted")
-    assert 2 <= len(summary["sources"]) <= f.sim["n_dropped"] + 1
+    assert len(summary["sources"]) == len(rig_session.stretches(f.session, WARMUP_S)) >= 2
     # heli-rig stats shows the same split: one stretch more than the rows after a gap
     with capsys.disabled():  # the lines above, kept in the output
         print(capsys.readouterr().out, end="")
     assert rigcli.main(["stats", f.session.meta["source"], "--json"]) == 0
     stretches = json.loads(capsys.readouterr().out)["stretches"]
-    assert stretches["count"] == 1 + np.count_nonzero(f.session["gap"])
+    # every gap splits (as may the machine's restarts and the rig's watchdog)
+    assert stretches["count"] == len(rig_session.stretches(f.session))
+    assert stretches["count"] >= 1 + np.count_nonzero(f.session["gap"])
     assert stretches["count"] >= len(summary["sources"])
 
 
