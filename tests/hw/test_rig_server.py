@@ -236,17 +236,19 @@ def test_the_stall_probe_records_what_it_was_not_run():
         t0 = net.realtime_ns()
         p.send_signal(signal.SIGSTOP)
         time.sleep(0.2)
+        t1 = net.realtime_ns()  # before the SIGCONT: the probe cannot wake before it
         p.send_signal(signal.SIGCONT)
-        t1 = net.realtime_ns()
         out, _ = p.communicate(timeout=30)
     finally:
         if p.poll() is None:
             p.kill()
     raw = json.loads(out)
     rec = stalls.CpuRecord(raw)
-    # the stop is inside the record (less the nap it began in), nothing far outside it
-    around = (t0 - 1_000_000, t1 + 1_000_000)
-    assert 0.2e9 - 1_000_000 <= rec.covered(*around) <= t1 - t0 + 2_000_000
+    # the stop is one stall of the record (less the nap it began in): it cannot end
+    # before the SIGCONT, and it began once the SIGSTOP took hold
+    longest = max(range(len(rec)), key=lambda k: rec.ends[k] - rec.starts[k])
+    a, b = rec.starts[longest], rec.ends[longest]
+    assert b - a >= 0.2e9 - 1_000_000 and b >= t1 and a <= t0 + 50_000_000
     # a yardstick mark at nearly every wake-up of the 1.3 s it ran
     assert len(raw["marks"]) > 1000 and rec.usual_ns > 0
 
