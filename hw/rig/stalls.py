@@ -200,8 +200,9 @@ def usual_latency(rx_ns, ready_ns, recv_ns, sent_ns, record: CpuRecord, cpu_read
         c_ready, c_sent = np.asarray(cpu_ready_ns, float), np.asarray(cpu_sent_ns, float)
 
     def work(t0, t1, c):
-        wall = record.usual_case(t0, t1)
-        return min(wall, c / record.slowdown(t0, t1)) if cpu else wall
+        # the wall time less its stalls, or the CPU time where less, over one slowdown
+        run = t1 - t0 - record.covered(t0, t1)
+        return (min(run, c) if cpu else run) / record.slowdown(t0, t1)
 
     out = np.empty(rx.size)
     free = -np.inf  # when the replayed loop is free for the next datagram

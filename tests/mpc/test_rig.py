@@ -105,12 +105,13 @@ def _check_late(name, f):
     rx_ns = np.round(ses["rx_unix_s"] * 1e9).astype(np.int64)
     sent_ns = rx_ns + lat_ns
     flight = (int(rx_ns[0]), int(sent_ns[-1]))
-    srv_ms, rig_ms = srv_cpu.covered(*flight) / 1e6, rig_cpu.covered(*flight) / 1e6
-    if max(srv_ms, rig_ms) * 1e6 > MAX_STALLED * (flight[1] - flight[0]):
-        pytest.skip(f"{name}: the machine stalled the server's CPU {srv_ms / 1e3:.1f} s and "
-                    f"the stand-in's {rig_ms / 1e3:.1f} s of the {ses.n * 0.002:.0f} s "
-                    f"flight ({s['late']} answers late at the server): too loaded to judge "
-                    f"the bridge's timing (at most {MAX_STALLED:.0%})")
+    srv_stalled, rig_stalled = srv_cpu.covered(*flight), rig_cpu.covered(*flight)
+    if max(srv_stalled, rig_stalled) > MAX_STALLED * (flight[1] - flight[0]):
+        pytest.skip(f"{name}: the machine stalled the server's CPU {srv_stalled / 1e9:.1f} s "
+                    f"and the stand-in's {rig_stalled / 1e9:.1f} s of the "
+                    f"{(flight[1] - flight[0]) / 1e9:.0f} s flight ({s['late']} answers late "
+                    f"at the server): too loaded to judge the bridge's timing (at most "
+                    f"{MAX_STALLED:.0%})")
     usual = stalls.usual_latency(rx_ns, np.round(ses["ready_unix_s"] * 1e9),
                                  rx_ns + np.round(ses["queue_us"] * 1e3), sent_ns, srv_cpu,
                                  ses["cpu_ready_us"] * 1e3, ses["cpu_sent_us"] * 1e3)
