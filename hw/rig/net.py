@@ -81,28 +81,73 @@ class PolledReceiver:
     Parameters
     ----------
     sock : a socket from :func:`open_udp`; its timeout bounds the blocking receive.
-    period_ns : the sender's period (ns); the next datagram is due one period
-        after the kernel's arrival stamp of the last.
+    period_ns : the sender's period (ns). The next datagram is due one period
+        after the last one's due time, the sender's schedule: a datagram that
+        came in early moves the schedule to it, one later by less than half a
+        period (jitter on its way) moves it by an eighth of its lateness, one
+        later than that (a lost one, a sender that paused or restarted) starts
+        the schedule afresh from it. A due time one period after each arrival
+        would take every delayed datagram's delay into the next due time, and
+        the next datagram, on time, would come before its rehearsal.
     window_ns : the poll window either side of the due time (ns); 0 never polls.
+
+    rehearse : called once a period so that it ends ``lead_ns`` before the next
+        datagram is due (it starts the last rehearsal's duration earlier),
+        unless the datagram is already there (then it is received at once) or
+        its due time has passed. A shared CPU evicts a waiting process's cache
+        within a millisecond (measured on a 2-CPU virtual machine: the LQR+I
+        step took 26 us back to back and 225 us after 2 ms of sleep or of
+        spinning; 50-100 us after a dry run of it, 49-77 us), so a dry run of
+        the answer's path just before the datagram is due brings its code and
+        data back. It must not raise; a datagram that arrives during it waits
+        for its end.
+    lead_ns : the margin between the rehearsal's end and the due time (ns); 0
+        never rehearses.
 
     Calling it returns ``(data, addr, kernel arrival ns CLOCK_REALTIME or 0)``, as
     :func:`recv_stamped`, and raises BlockingIOError when nothing arrived within
-    the socket's timeout. ``polled`` and ``blocked`` count the receives each way.
+    the socket's timeout. ``polled`` and ``blocked`` count the receives each way;
+    ``rehearsed`` the rehearsals, ``early`` the periods whose datagram was
+    there before its rehearsal was due (none was run); ``fresh`` is True when the
+    datagram just returned came after a rehearsal.
     """
 
     def __init__(self, sock: socket.socket, period_ns: int, window_ns: int,
-                 size: int = 2048):
-        if period_ns <= 0 or window_ns < 0:
-            raise ConfigError(f"poll period must be > 0 and window >= 0 ns, got "
-                              f"{period_ns} and {window_ns}")
+                 size: int = 2048, rehearse=None, lead_ns: int = 0):
+        if period_ns <= 0 or window_ns < 0 or lead_ns < 0:
+            raise ConfigError(f"poll period must be > 0 and window, lead >= 0 ns, got "
+                              f"{period_ns}, {window_ns} and {lead_ns}")
         self.sock, self.period, self.window, self.size = sock, period_ns, window_ns, size
+        self.rehearse, self.lead = (rehearse, lead_ns) if rehearse is not None and lead_ns \
+            else (None, 0)
         self.due = 0  # CLOCK_REALTIME ns the next datagram is expected; 0: unknown
         self.polled = 0
         self.blocked = 0
+        self.rehearsed = 0
+        self.early = 0
+        # the last rehearsal's planned start to its end (the wake-up's lateness and its
+        # duration): the next starts that much before its end is due; a first guess
+        self.rehearsal_ns = period_ns // 10
+        self.fresh = False  # the last datagram received came after a rehearsal
 
     def __call__(self):
         sock, due, window = self.sock, self.due, self.window
         got = None
+        self.fresh = False
+        if self.lead and due:
+            start = due - self.lead - self.rehearsal_ns
+            now = realtime_ns()
+            if select.select((sock,), (), (), max(start - now, 0) * 1e-9)[0]:
+                self.early += 1  # the datagram is there: answer it at once
+            elif realtime_ns() < due:  # past its due time a late one is not kept waiting
+                self.rehearse()
+                self.rehearsed += 1
+                self.fresh = True
+                # from its planned start (the wake-up's lateness counts), capped: a
+                # preempted one is not taken for the cost of the next
+                self.rehearsal_ns = min(realtime_ns() - max(start, now), self.period // 4)
+            elif start > now:  # the wake-up itself came past the due time: start earlier
+                self.rehearsal_ns = min(2 * self.rehearsal_ns, self.period // 4)
         if window and due:
             now = realtime_ns()
             if due - window > now:
@@ -120,8 +165,22 @@ class PolledReceiver:
         if got is None:
             got = recv_stamped(sock, self.size)  # may raise BlockingIOError: the timeout
             self.blocked += 1
-        self.due = (got[2] or realtime_ns()) + self.period
+        self.due = next_due(due, got[2] or realtime_ns(), self.period)
         return got
+
+
+def next_due(due: int, arrival: int, period: int) -> int:
+    """When the datagram after one that arrived at ``arrival`` is due (ns).
+
+    ``due`` is when that one was due (0: unknown). The sender's schedule, as
+    :class:`PolledReceiver` describes it: an early or unknown arrival sets it,
+    a delay under half a period moves it by an eighth of the delay, a longer
+    one (a loss, a pause, a restart) sets it afresh.
+    """
+    late = arrival - due
+    if due and 0 < late < period // 2:
+        arrival = due + late // 8
+    return arrival + period
 
 
 def _stamped(data, anc, _flags, addr):

@@ -108,14 +108,62 @@ def test_a_zero_window_never_polls(link):
     assert (recv.polled, recv.blocked) == (0, 3)
 
 
-@pytest.mark.parametrize("period, window", [(0, 0), (-1, 10), (PERIOD_NS, -1)])
-def test_bad_poll_settings_are_refused(link, period, window):
+def test_the_schedule_follows_the_sender_not_each_delay():
+    p = PERIOD_NS
+    assert net.next_due(0, 5_000, p) == 5_000 + p  # unknown: from the arrival
+    assert net.next_due(10_000, 9_000, p) == 9_000 + p  # early: the schedule moves to it
+    # late by 80 us (on its way): an eighth of it, the next one is still expected on time
+    assert net.next_due(10_000, 90_000, p) == 20_000 + p
+    # late by more than half a period (a loss, a pause): afresh from the arrival
+    assert net.next_due(10_000, 10_000 + p, p) == 10_000 + 2 * p
+    # a sender on time after one delay of 0.4 ms: the due time is back within 50 us
+    due, t = net.next_due(0, 0, p), 0
+    for k in range(1, 20):
+        t = k * p + (400_000 if k == 3 else 0)
+        due = net.next_due(due, t, p)
+        assert k < 3 or due - (k + 1) * p <= (50_000 if k == 3 else 0)
+
+
+def test_a_rehearsal_runs_before_each_datagram_due_and_not_when_one_waits(link):
+    rx, tx = link
+    times = []
+    recv = net.PolledReceiver(rx, PERIOD_NS, 0, rehearse=lambda: times.append(net.realtime_ns()),
+                              lead_ns=100_000)
+    n = 100
+    proc = _send_every_period(rx, n)
+    stamps, fresh = [0], 0
+    for _ in range(n):
+        data, _addr, k_ns = recv()
+        assert int.from_bytes(data, "little") == len(stamps) - 1
+        if recv.fresh:  # this datagram's rehearsal: after the one before was received
+            fresh += 1
+            assert times[-1] > stamps[-1]
+        stamps.append(k_ns)
+    assert proc.wait(timeout=30) == 0
+    assert recv.rehearsed == len(times) == fresh and recv.rehearsed + recv.early <= n - 1
+    # a shared machine may stop either process past a due time: 5 % is the bar
+    # (typically all but the first)
+    assert recv.rehearsed >= n // 20, (recv.rehearsed, recv.early)
+    # two datagrams at once: the second is there when its rehearsal is due
+    early, done = recv.early, len(times)
+    tx.sendto(b"a", rx.getsockname())
+    tx.sendto(b"b", rx.getsockname())
+    recv.due = 0
+    assert recv()[0] == b"a" and recv()[0] == b"b"
+    assert (recv.early, len(times), recv.fresh) == (early + 1, done, False)
+
+
+@pytest.mark.parametrize("period, window, lead", [(0, 0, 0), (-1, 10, 0), (PERIOD_NS, -1, 0),
+                                                  (PERIOD_NS, 0, -1)])
+def test_bad_poll_settings_are_refused(link, period, window, lead):
     with pytest.raises(ConfigError, match="poll period"):
-        net.PolledReceiver(link[0], period, window)
+        net.PolledReceiver(link[0], period, window, rehearse=lambda: None, lead_ns=lead)
 
 
 @pytest.mark.parametrize("kw, match", [({"poll_s": 0.001}, "poll_s must be in"),
                                        ({"poll_s": -1e-6}, "poll_s must be in"),
+                                       ({"rehearse_s": 0.001}, "rehearse_s must be in"),
+                                       ({"rehearse_s": -1e-6}, "rehearse_s must be in"),
                                        ({"period_s": 0.0}, "period_s must be > 0")])
 def test_server_poll_settings_are_checked(kw, match):
     with pytest.raises(ConfigError, match=match):
