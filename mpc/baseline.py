@@ -139,6 +139,20 @@ class _LinearController:
         vs, vd, self._z = law.step(w, self._z)
         return self._hold.good(t, vs_vd_to_vf_vb(vs, vd))
 
+    def rehearse(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> None:
+        """A dry run of :meth:`step`: the same code on the same data, no lasting effect.
+
+        For a real-time loop, just before its next sample (hw.rig.net.PolledReceiver):
+        on a shared CPU the step's code and data leave the cache while the loop
+        waits, and the dry run brings them back for the real step.
+        """
+        z, hold = self._z, self._hold.state()  # step replaces them, never mutates
+        try:
+            self.step(t, x_hat, r)
+        finally:
+            self._z = z
+            self._hold.restore(hold)
+
     def vs_vd(self, x_hat: np.ndarray, r: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
         """[Vs, Vd] for a state, reference and controller state (no side effects)."""
         w = np.concatenate([x_hat, r])

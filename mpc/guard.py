@@ -83,6 +83,13 @@ class OutputHold:
         self._u = self.hover.copy()
         self._t = -math.inf
 
+    def state(self) -> tuple:
+        """What :meth:`good` changes, for :meth:`restore`."""
+        return self._u, self._t
+
+    def restore(self, state: tuple) -> None:
+        self._u, self._t = state
+
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """[Vf, Vb] clamped to [v_min, v_max] each (NaN stays NaN)."""
         return np.array([min(max(float(u[0]), self.v_min), self.v_max),

@@ -112,6 +112,12 @@ class CController:
         self._control = self.lib.heli_ctrl_control
         self._ctxp = ctypes.addressof(self._ctx)
         self._px, self._pr, self._pu = self._p["x"], self._p["r"], self._p["u"]
+        # a dry run puts the context's bytes back; an MPC's solver workspace is the
+        # generated code's own, outside the context: it is not rehearsed
+        self._ctx_saved = ctypes.create_string_buffer(len(self._ctx))
+        self._st_saved = Status()
+        if self.info.get("dims", {}).get("HELI_MPC_N", 0):
+            self.rehearse = None
 
     def lib_param_dt(self) -> float:
         # the data's dt is the first double after two ints (heli_ctrl_data_t layout)
@@ -132,6 +138,25 @@ class CController:
         st = self.status
         self._log.add((st.source, st.cause, st.iterations, _perf() - t0, _cpu() - c0))
         return self._u.copy()
+
+    def rehearse(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> None:
+        """A dry run of :meth:`step` with no lasting effect (None for an MPC export).
+
+        For a real-time loop, just before its next sample (hw.rig.net.PolledReceiver):
+        the call's binding and C code come back into the cache. The context (the
+        integrators, the output hold, the counters) and the status are copied aside
+        and put back; the step record is not written.
+        """
+        n = len(self._ctx)
+        ctypes.memmove(self._ctx_saved, self._ctx, n)
+        ctypes.memmove(ctypes.addressof(self._st_saved), self._st, ctypes.sizeof(Status))
+        try:
+            self._x[:] = x_hat
+            self._r[:] = r
+            self._control(self._ctxp, t, self._px, self._pr, self._pu, self._st)
+        finally:
+            ctypes.memmove(self._ctx, self._ctx_saved, n)
+            ctypes.memmove(self._st, ctypes.addressof(self._st_saved), ctypes.sizeof(Status))
 
     def step_sensors(self, t: float, encoders: np.ndarray, imu: np.ndarray | None,
                      r: np.ndarray) -> np.ndarray:
