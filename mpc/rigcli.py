@@ -50,7 +50,7 @@ def _err(msg: str) -> None:
 # --- the controllers the server can run ------------------------------------------------
 
 def _linear(name: str, ctrl) -> server.Stage:
-    return server.Stage(name, ctrl.step, ctrl.reset)
+    return server.Stage(name, ctrl.step, ctrl.reset, rehearse=getattr(ctrl, "rehearse", None))
 
 
 #: Steps a rig session's controllers keep in their own record (the last minute at
@@ -67,6 +67,10 @@ def _mpc(design: hparams.RigParams) -> server.Stage:
         # next stage takes over, and the server counts it
         return None if ctrl.last_source in (Source.LQR, Source.HOVER) else u
 
+    # not rehearsed beyond the server's own path: a dry run of the MPC short of its solve
+    # takes 270-430 us of CPU, and in a spell where the host slows the CPU 3-4x it
+    # outlasts its lead and holds the next datagram back (one loaded 60 s test flight
+    # each: 35 answers late for the bridge's own reasons with it, 14 without; bar 30)
     return server.Stage("mpc", step, ctrl.reset, ctrl.settle)
 
 
@@ -157,7 +161,8 @@ def _cmd_serve(a) -> int:
                               v_max=design.v_max, safe=(a.safe_voltage, a.safe_voltage),
                               watchdog_s=a.watchdog_ms / 1e3, max_samples=a.max_samples,
                               duration_s=a.duration, idle_s=a.idle, block_rows=a.block_rows,
-                              realtime=a.rt, cpu=a.cpu, poll_s=a.poll_us / 1e6)
+                              realtime=a.rt, cpu=a.cpu, poll_s=a.poll_us / 1e6,
+                              rehearse_s=a.rehearse_us / 1e6)
     meta = {"controller": a.controller, "estimator": a.estimator, "design": design.name,
             "rig": design.name, "command": "heli-rig serve"}
     srv = server.Server(cfg, chain, server.envelope_of(design), a.log, estimator=observe,
@@ -280,7 +285,9 @@ def _print_stats(path: str, s: dict) -> None:
         rej = ", ".join(f"{k} {v}" for k, v in st["rejected"].items() if v) or "none"
         print(f"  received {st['received']}, rejected {sum(st['rejected'].values())} ({rej})"
               + (f"; taken polling {st['polled']}, in a blocking receive {st['blocked']}"
-                 if "polled" in st else ""))
+                 if "polled" in st else "")
+              + (f"; rehearsed {st['rehearsed']} (sample early {st['early']}, failed "
+                 f"{st['rehearsal_failures']})" if "rehearsed" in st else ""))
         print(f"  sequence: {st['gaps']} gaps, {st['lost']} lost, {st['stale']} stale "
               f"({st['recovered']} reordered)")
         print(f"  clipped: references {st['ref_clipped']}, voltages {st['v_clipped']}; "
@@ -359,6 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="poll the socket this long either side of the next sample's due "
                         "time instead of sleeping (no wake-up in the latency; for a PC of "
                         "its own, e.g. 300; default 0: never)")
+    s.add_argument("--rehearse-us", type=_nonneg, default=server.ServerConfig.rehearse_s * 1e6,
+                   help="a dry run of the last answer ends this long before the next sample "
+                        "is due, so the answer finds its code in the cache (default "
+                        "%(default).0f; 0: never)")
     s.set_defaults(func=_cmd_serve)
     m = sub.add_parser("sim", help="the stand-in rig on loopback")
     m.add_argument("--params", help="plant parameters (preset or TOML; default report_2019, "

@@ -108,13 +108,17 @@ class Stage:
     ``reset()`` starts it from its initial state (a new run). ``settle()``,
     called after the answer is sent, does the part of the stage's step that
     the answer does not wait for (a step settles the previous one itself if
-    it was not called).
+    it was not called). ``rehearse(t, x_hat, r)``: a dry run of ``step`` with no
+    lasting effect, run just before the next sample is due to bring the step's
+    code and data back into the cache (:class:`hw.rig.net.PolledReceiver`);
+    None: the stage is not rehearsed.
     """
 
     name: str
     step: Callable[[float, np.ndarray, np.ndarray], object]
     reset: Callable[[], None] | None = None
     settle: Callable[[], None] | None = None
+    rehearse: Callable[[float, np.ndarray, np.ndarray], None] | None = None
 
 
 def last_resort(params: RigParams) -> list[Stage]:
@@ -142,7 +146,11 @@ class ServerConfig:
     (:class:`hw.rig.net.PolledReceiver`: no kernel wake-up in the latency, for
     up to 2 poll_s / period_s of a CPU); 0 (the default) never polls: on a
     shared virtual machine the host may take the CPU time a poll burns from
-    the machine's share (docs/rig-bridge.md has the figures).
+    the machine's share (docs/rig-bridge.md has the figures). rehearse_s: the
+    loop runs a dry run of the last sample's answer (unpack, reference clip,
+    the answering stage's rehearsal, pack; nothing sent, nothing counted) to
+    end this long before the next sample is due, so that the real answer finds
+    its code and data in the cache; 0 never rehearses.
     """
 
     host: str = "127.0.0.1"
@@ -159,6 +167,7 @@ class ServerConfig:
     cpu: int | None = None
     period_s: float = 0.002
     poll_s: float = 0.0
+    rehearse_s: float = 0.0001
 
     def __post_init__(self) -> None:
         if not self.v_min < self.v_max:
@@ -174,6 +183,9 @@ class ServerConfig:
         if not 0 <= self.poll_s < self.period_s / 2:
             raise ConfigError(f"poll_s must be in [0, period_s / 2 = {self.period_s / 2} s), "
                               f"got {self.poll_s}")
+        if not 0 <= self.rehearse_s < self.period_s / 2:
+            raise ConfigError(f"rehearse_s must be in [0, period_s / 2 = {self.period_s / 2} "
+                              f"s), got {self.rehearse_s}")
 
 
 @dataclass
@@ -205,6 +217,9 @@ class LinkStats:
     restarts: int = 0  # RESET flags after a silence: a new run of the rig model
     polled: int = 0  # datagrams the receive took while polling (net.PolledReceiver)
     blocked: int = 0  # datagrams it waited for in a blocking receive
+    rehearsed: int = 0  # dry runs of the answer before a sample was due
+    early: int = 0  # samples already there when their rehearsal was due (none run)
+    rehearsal_failures: int = 0  # dry runs that raised (the real answer is unaffected)
     stop_reason: str = ""
     stop_answer_sent: bool = False
 
@@ -219,13 +234,14 @@ class LinkStats:
 COLUMNS_BASE = (("t", "seq", "flags") + MEAS_NAMES + IMU_COLUMNS + REF_NAMES
                 + ("Vf", "Vb", "Vs", "Vd", "Vf_ctrl", "Vb_ctrl", "level", "status", "gap",
                    "lat_us", "queue_us", "step_us", "step_cpu_us", "rx_unix_s",
-                   "ready_unix_s", "cpu_ready_us", "cpu_sent_us"))
+                   "ready_unix_s", "cpu_ready_us", "cpu_sent_us", "rehearsed"))
 HAT_COLUMNS = tuple(f"{n}_hat" for n in MEAS_NAMES)
 UNITS = {"seq": "1", "flags": "1", "level": "1", "status": "1", "gap": "1", "Vf_ctrl": "V",
          "Vb_ctrl": "V", "lat_us": "us", "queue_us": "us", "step_us": "us",
          "step_cpu_us": "us", "rx_unix_s": "s", "ready_unix_s": "s",
-         "cpu_ready_us": "us", "cpu_sent_us": "us", "imu_gx": "rad/s", "imu_gy": "rad/s",
-         "imu_gz": "rad/s", "imu_ax": "m/s^2", "imu_ay": "m/s^2", "imu_az": "m/s^2"}
+         "cpu_ready_us": "us", "cpu_sent_us": "us", "rehearsed": "1", "imu_gx": "rad/s",
+         "imu_gy": "rad/s", "imu_gz": "rad/s", "imu_ax": "m/s^2", "imu_ay": "m/s^2",
+         "imu_az": "m/s^2"}
 
 
 class Server:
@@ -354,8 +370,11 @@ class Server:
         self._addr = None
         self._last_seq = 0
         sock = self.sock
+        self._last = None  # (datagram, chain level) of the last answer: the rehearsal's
         recv = self.receiver = net.PolledReceiver(sock, int(cfg.period_s * 1e9),
-                                                  int(cfg.poll_s * 1e9))
+                                                  int(cfg.poll_s * 1e9),
+                                                  rehearse=self._rehearse,
+                                                  lead_ns=int(cfg.rehearse_s * 1e9))
         unpack, control = pk.unpack_measurement, self._control
         send, pack = sock.sendto, pk.pack_answer
         estimator = self.estimator
@@ -478,6 +497,7 @@ class Server:
             rig_wd = wd
             self._addr = addr
             self._last_seq = seq
+            self._last = (data, level)
             if not first_rx:
                 first_rx = t_sent
             last_rx = t_sent
@@ -498,7 +518,7 @@ class Server:
                        vf, vb, vf + vb, vb - vf, uf, ub, level, status, gap,
                        lat_ns / 1e3, queue_ns / 1e3, (s1 - s0) / 1e3, (c1 - c0) / 1e3,
                        k_ns / 1e9, rt_ready / 1e9, (c_ready - c_start) / 1e3,
-                       (c_sent - c_start) / 1e3)
+                       (c_sent - c_start) / 1e3, recv.fresh)
                 if estimator is not None:
                     row += tuple(x_hat.tolist())
                 if log.append(row):
@@ -506,6 +526,28 @@ class Server:
                     log.flush()
                     gc.collect(0)
             self._check_budget(t_sent, first_rx, last_rx)
+
+    def _rehearse(self) -> None:
+        """A dry run of the last answer's path (see ServerConfig.rehearse_s).
+
+        The calls of the loop's answer path on the last datagram, from the
+        unpack to the pack, with the answering stage's rehearsal in place of its
+        step; the estimator is not run (it has no dry run). Nothing is sent,
+        counted or logged. Never raises.
+        """
+        last = self._last
+        if last is None:
+            return
+        data, level = last
+        try:
+            v = pk.unpack_measurement(data)
+            rc, _ = self.envelope.clip(v[pk.F_REF])
+            x_hat, r = np.array(v[pk.F_MEAS]), np.array(rc)
+            if level < len(self.chain) and self.chain[level].rehearse is not None:
+                self.chain[level].rehearse(v[pk.F_T], x_hat, r)
+            pk.pack_answer(v[pk.F_SEQ], 0, *self.cfg.safe)
+        except Exception:  # noqa: BLE001 - real-time code never raises
+            self.stats.rehearsal_failures += 1
 
     @staticmethod
     def _late_cause(lat_ns: int, queue_ns: int, step_ns: int, cpu_ns: int) -> str:
@@ -533,6 +575,7 @@ class Server:
         rx = getattr(self, "receiver", None)
         if rx is not None:
             st.polled, st.blocked = rx.polled, rx.blocked
+            st.rehearsed, st.early = rx.rehearsed, rx.early
         if getattr(self, "_addr", None) is not None:
             status = pk.Status.STOP | pk.Status.SAFE | pk.SAFE_LEVEL
             try:

@@ -275,6 +275,48 @@ def test_a_stage_settles_after_its_answer_is_sent():
     assert settled == [True, True, True]
 
 
+def test_the_loop_rehearses_the_stage_that_answered_and_survives_a_failing_rehearsal(
+        tmp_path):
+    # a client on the rig's schedule: each datagram after the first is due, so the loop
+    # rehearses the last one's answer (the reference clipped as for the answer) before it
+    rehearsals = []
+
+    def rehearse(t, x, r):
+        rehearsals.append((t, x.copy(), r.copy()))
+        if len(rehearsals) % 2:
+            raise RuntimeError("a failing dry run")
+
+    stage = Counting()
+    chain = [server.Stage("c", stage, rehearse=rehearse)] + server.last_resort(PLANT)
+    srv, th, cli = _start(chain, tmp_path)
+    far = [5.0, 0.0, 0.0, 0.0]  # pitch beyond the envelope: clipped
+    t0 = time.perf_counter()
+    n = 40
+    for seq in range(n):
+        # a sleep, not a spin: the loop is a thread of this process, it needs the GIL
+        time.sleep(max(t0 + seq * 0.002 - time.perf_counter(), 0.0))
+        _send(cli, srv, seq, ref=far)
+        got, status, vf, _ = _answer(cli)
+        # (a machine that holds this process past the 50 ms watchdog adds RESTARTED)
+        assert (got, status & pk.Status.REF_CLIPPED, vf) == (seq, pk.Status.REF_CLIPPED, 1.0)
+    _stop(srv, th)
+    link = hlog.load(tmp_path / "s.npz").meta["link"]
+    assert link["rehearsed"] == len(rehearsals) and link["rehearsal_failures"] == (
+        len(rehearsals) + 1) // 2
+    # a shared machine may hold the client past due times: 5 % is the bar (typically
+    # all but the first)
+    assert len(rehearsals) >= n // 20, link
+    for t, x, r in rehearsals:  # the last answered sample's values, as the stage got them
+        k = next(i for i, c in enumerate(stage.calls) if c[0] == t)
+        np.testing.assert_array_equal(x, stage.calls[k][1])
+        np.testing.assert_array_equal(r, stage.calls[k][2])
+    assert [c[0] for c in stage.calls] == [seq * 0.002 for seq in range(n)]
+    rows = hlog.load(tmp_path / "s.npz")["rehearsed"]
+    # the rows after a rehearsal; the last rehearsal may have waited for a datagram
+    # that never came (the client stopped)
+    assert len(rehearsals) - rows.sum() in (0, 1) and rows[0] == 0
+
+
 def test_the_queue_replay_gives_a_stall_its_backlog_and_the_loop_its_own_work():
     ms = 1_000_000
     quiet = stalls.CpuRecord()

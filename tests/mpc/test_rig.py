@@ -83,6 +83,29 @@ def mpc_flight(tmp_path_factory, plant_toml):
     return _timed_flight(tmp_path_factory, plant_toml, "mpc")
 
 
+def _judgeable(name, f):
+    """The probes' records (server, stand-in) of a flight the machine let run.
+
+    Skips, saying how much, when it stalled either CPU for more than MAX_STALLED
+    of the flight: then nothing that depends on timing can be judged, not even that
+    every tick was answered in order (a server stalled for longer than its socket's
+    buffer lasts loses datagrams in the kernel).
+    """
+    srv_cpu = stalls.CpuRecord(f.probe)
+    rig_cpu = stalls.CpuRecord(f.rig_probe) if f.rig_probe is not None else srv_cpu
+    rx_ns = np.round(f.session["rx_unix_s"] * 1e9).astype(np.int64)
+    flight = (int(rx_ns[0]), int(rx_ns[-1] + round(f.session["lat_us"][-1] * 1e3)))
+    srv_stalled, rig_stalled = srv_cpu.covered(*flight), rig_cpu.covered(*flight)
+    if max(srv_stalled, rig_stalled) > MAX_STALLED * (flight[1] - flight[0]):
+        pytest.skip(f"{name}: the machine stalled the server's CPU {srv_stalled / 1e9:.1f} s "
+                    f"and the stand-in's {rig_stalled / 1e9:.1f} s of the "
+                    f"{(flight[1] - flight[0]) / 1e9:.0f} s flight ({f.serve['late']} answers "
+                    f"late at the server, {f.serve['answered']} of {f.sim['ticks']} ticks "
+                    f"answered): too loaded to judge the bridge's timing (at most "
+                    f"{MAX_STALLED:.0%})")
+    return srv_cpu, rig_cpu
+
+
 def _check_late(name, f):
     """At most 0.1 % of the answers late for a reason of the bridge's own.
 
@@ -99,19 +122,10 @@ def _check_late(name, f):
     saying how much it was stalled).
     """
     s, r, ses = f.serve, f.sim, f.session
-    srv_cpu = stalls.CpuRecord(f.probe)
-    rig_cpu = stalls.CpuRecord(f.rig_probe) if f.rig_probe is not None else srv_cpu
+    srv_cpu, rig_cpu = _judgeable(name, f)
     lat_ns = np.round(ses["lat_us"] * 1e3).astype(np.int64)
     rx_ns = np.round(ses["rx_unix_s"] * 1e9).astype(np.int64)
     sent_ns = rx_ns + lat_ns
-    flight = (int(rx_ns[0]), int(sent_ns[-1]))
-    srv_stalled, rig_stalled = srv_cpu.covered(*flight), rig_cpu.covered(*flight)
-    if max(srv_stalled, rig_stalled) > MAX_STALLED * (flight[1] - flight[0]):
-        pytest.skip(f"{name}: the machine stalled the server's CPU {srv_stalled / 1e9:.1f} s "
-                    f"and the stand-in's {rig_stalled / 1e9:.1f} s of the "
-                    f"{(flight[1] - flight[0]) / 1e9:.0f} s flight ({s['late']} answers late "
-                    f"at the server): too loaded to judge the bridge's timing (at most "
-                    f"{MAX_STALLED:.0%})")
     usual = stalls.usual_latency(rx_ns, np.round(ses["ready_unix_s"] * 1e9),
                                  rx_ns + np.round(ses["queue_us"] * 1e3), sent_ns, srv_cpu,
                                  ses["cpu_ready_us"] * 1e3, ses["cpu_sent_us"] * 1e3)
@@ -165,7 +179,9 @@ def _report(name, f):
           f"{r['paused_ms']:.0f} ms); schedulers {s['scheduler']} / "
           f"{r['scheduler']}; latency median "
           f"{np.median(f.session['lat_us']):.0f} us, p99 "
-          f"{np.percentile(f.session['lat_us'], 99):.0f} us")
+          f"{np.percentile(f.session['lat_us'], 99):.0f} us; "
+          f"{100 * np.mean(f.session['rehearsed']):.0f} % of the samples after a rehearsal "
+          f"({s['early']} there before it was due)")
     if s["late_samples"]:
         print(f"  late answers [seq, us, cause, arrival ns]: {s['late_samples'][:12]}")
 
@@ -196,9 +212,11 @@ def _check_equal_to_offline(f, off, name):
     print(f"  {name}: equal to the offline run up to sample {k} of {n} (first missed "
           f"answer {int(missed[0]) if missed.size else None}, restarts after link losses "
           f"{restart.size - 1}); max deviation up to sample {close}: {dev}")
-    if missed.size > 0.01 * n:
-        # a machine that stalls the flight this much (the late check says whose the
-        # missed answers are) flies another flight: equal up to the first miss is the test
+    if missed.size > LATE_SHARE * n:
+        # more missed answers than the bridge may cause (the late check says whose they
+        # are): each kick is small, but hundreds of them move the flight off the offline
+        # one (229 missed, 0.76 %, in a loaded 60 s MPC flight: 9.5e-3 rad in elevation);
+        # equal up to the first miss is the test
         print(f"  {name}: {missed.size} missed answers: the deviation after them is not held")
         return
     assert dev["x_p"] < 2e-3 and dev["x_e"] < 2e-3, dev  # rad: 10 x the angle noise
@@ -208,6 +226,7 @@ def test_lqri_flight_equals_offline_and_answers_on_time(lqri_flight):
     f = lqri_flight
     _report("lqri", f)
     assert f.serve_rc == 0 and f.sim_rc == 0
+    _judgeable("lqri", f)
     assert f.serve["levels"]["lqri"] == f.serve["answered"]  # no fallback needed
     assert f.serve["answered"] == f.sim["ticks"] == int(round(SECONDS / 0.002))
     _check_equal_to_offline(f, _offline(baseline.LQRI(PLANT), SECONDS), "lqri")
@@ -218,6 +237,7 @@ def test_mpc_flight_equals_offline_and_answers_on_time(mpc_flight):
     f = mpc_flight
     _report("mpc", f)
     assert f.serve_rc == 0 and f.sim_rc == 0
+    _judgeable("mpc", f)
     assert f.serve["answered"] == f.sim["ticks"]
     fallbacks = f.serve["answered"] - f.serve["levels"]["mpc"]
     assert fallbacks == 0, f.serve["levels"]
@@ -402,11 +422,16 @@ def test_a_stalled_stand_in_pauses_its_plant_instead_of_racing(tmp_path_factory,
     r, s = f.sim, f.serve
     assert f.serve_rc == 0 and f.sim_rc == 0
     assert r["ticks"] == 2000 and r["pauses"] >= 1 and r["paused_ms"] >= 250, r
-    # the schedule only moves later: any 10 ticks in a row span at least 9 periods
-    # (a tick is sent at most a period late before the schedule restarts); racing
-    # through the 150 missed ticks would send ten in about 3 ms
-    sent = f.rig["sent_ms"]
-    assert np.min(sent[10:] - sent[:-10]) >= 9 * 2.0 - 0.5, np.min(sent[10:] - sent[:-10])
+    # the schedule only moves later: racing through the 150 missed ticks would send
+    # them back to back, 150 gaps in a row under half a period. On schedule such a gap
+    # follows only a send the machine delayed after its tick (the next one is on
+    # time), so they come alone: 3 in a row is the bar
+    short = np.diff(f.rig["sent_ms"]) < 1.0
+    run = longest = 0
+    for is_short in short:
+        run = run + 1 if is_short else 0
+        longest = max(longest, run)
+    assert longest <= 3, (longest, int(short.sum()))
     # the server saw the silence (longer than its 50 ms watchdog) and the flight go on
     assert s["link_lost"] >= 1 and s["answered"] == 2000
 
