@@ -14,10 +14,13 @@ phases are flown in rounds (echo, lqri, mpc, lqri-c, mpc-c, then again) and
 the figures judged are the medians of the rounds' figures. Each round prints
 its phases with the split of the answer's time from the session log: the
 datagram queued in the socket, the controller step (wall and CPU), the rest
-(checks, packing, the send). Prints the machine's load average; exit 1 when
-a target is missed.
+(checks, packing, the send) and the share of answers whose sample came after
+a rehearsal (heli-rig serve --rehearse-us, on by default; the echo loop wakes
+as early before each due time, with nothing to rehearse). Prints the
+machine's load average; exit 1 when a target is missed.
 
     .venv/bin/python benchmarks/bench_rig.py [SECONDS] [--repeats N] [--poll-us U]
+                                             [--rehearse-us U]
 """
 
 from __future__ import annotations
@@ -44,13 +47,15 @@ SIM_CPU = ["--cpu", "0"] if PIN else []
 SERVER_CPU = ["--cpu", "1"] if PIN else []
 
 
-def echo_loop(port: int, poll_us: float, idle_s: float = 1.0) -> None:
+def echo_loop(port: int, poll_us: float, rehearse_us: float, idle_s: float = 1.0) -> None:
     """Receive and send each datagram back; print the latencies (us) as JSON at the end."""
     stalls.pin(1 if PIN else None)
     print(net.try_realtime(), file=sys.stderr, flush=True)
     sock = net.open_udp("127.0.0.1", port, timeout=0.05)
-    # received as the server receives (its poll window, heli-rig serve --poll-us)
-    recv = net.PolledReceiver(sock, int(ServerConfig().period_s * 1e9), int(poll_us * 1e3))
+    # received as the server receives: its poll window (heli-rig serve --poll-us) and its
+    # wake-up before each due time (--rehearse-us), with nothing to rehearse
+    recv = net.PolledReceiver(sock, int(ServerConfig().period_s * 1e9), int(poll_us * 1e3),
+                              rehearse=lambda: None, lead_ns=int(rehearse_us * 1e3))
     print("serving echo", file=sys.stderr, flush=True)
     lat = []
     last = None
@@ -67,9 +72,11 @@ def echo_loop(port: int, poll_us: float, idle_s: float = 1.0) -> None:
     print(json.dumps(lat))
 
 
-def echo_phase(folder: Path, seconds: float, poll_us: float) -> np.ndarray:
+def echo_phase(folder: Path, seconds: float, poll_us: float, rehearse_us: float
+               ) -> np.ndarray:
     port = free_port()
-    proc = subprocess.Popen([sys.executable, __file__, "--echo", str(port), str(poll_us)],
+    proc = subprocess.Popen([sys.executable, __file__, "--echo", str(port), str(poll_us),
+                             str(rehearse_us)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     while "serving" not in (line := proc.stderr.readline()):
         if not line:
@@ -86,9 +93,10 @@ def _sim_poll(poll_us: float) -> list[str]:
     return ["--answer-poll-us", str(2 * poll_us)]
 
 
-def _flight(folder: Path, ctrl: str, seconds: float, poll_us: float):
+def _flight(folder: Path, ctrl: str, seconds: float, poll_us: float, rehearse_us: float):
     f = fly(folder, ctrl, seconds, sim_args=["--rt", *SIM_CPU, *_sim_poll(poll_us)],
-            serve_args=["--rt", *SERVER_CPU, "--poll-us", str(poll_us)])
+            serve_args=["--rt", *SERVER_CPU, "--poll-us", str(poll_us),
+                        "--rehearse-us", str(rehearse_us)])
     return f.session, f.serve
 
 
@@ -103,7 +111,9 @@ def _split(session) -> str:
     socket, the controller step (and its CPU time), the rest (checks, packing, send)."""
     q, st, cpu = (np.median(session[c]) for c in ("queue_us", "step_us", "step_cpu_us"))
     rest = np.median(session["lat_us"] - session["queue_us"] - session["step_us"])
-    return f"; split: queued {q:.0f}, step {st:.0f} (CPU {cpu:.0f}), rest {rest:.0f} us"
+    fresh = 100 * float(np.mean(session["rehearsed"])) if "rehearsed" in session else 0.0
+    return (f"; split: queued {q:.0f}, step {st:.0f} (CPU {cpu:.0f}), rest {rest:.0f} us; "
+            f"{fresh:.0f} % after a rehearsal")
 
 
 def _of_rounds(rounds: list[tuple[float, float]]) -> tuple[float, float]:
@@ -120,25 +130,32 @@ def main(argv=None) -> int:
     ap.add_argument("--poll-us", type=float, default=0.0,
                     help="the server's and the echo's poll window (heli-rig serve --poll-us; "
                          "the stand-in polls for the answer twice as long); default 0: none")
+    ap.add_argument("--rehearse-us", type=float, default=ServerConfig().rehearse_s * 1e6,
+                    help="the server's rehearsal lead (heli-rig serve --rehearse-us; the echo "
+                         "wakes as early and rehearses nothing); default the server's, 0: none")
     a = ap.parse_args(argv)
-    if a.repeats < 1 or not a.seconds > 0 or not 0 <= a.poll_us < 1000:
-        ap.error("--repeats must be >= 1, seconds > 0 and --poll-us in [0, 1000)")
+    if a.repeats < 1 or not a.seconds > 0 or not 0 <= a.poll_us < 1000 \
+            or not 0 <= a.rehearse_us < 1000:
+        ap.error("--repeats must be >= 1, seconds > 0, --poll-us and --rehearse-us in "
+                 "[0, 1000)")
     load0 = os.getloadavg()
     print(f"bench_rig: {a.seconds:.0f} s at 500 Hz per phase, {a.repeats} rounds of the "
-          f"phases in turn, loopback, stand-in rig as client, poll window {a.poll_us:.0f} us; "
+          f"phases in turn, loopback, stand-in rig as client, poll window {a.poll_us:.0f} us, "
+          f"rehearsal lead {a.rehearse_us:.0f} us; "
           f"load average {load0[0]:.2f}")
     per: dict[str, list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(a.repeats):
             tmp_k = Path(tmp, str(k))
-            echo = echo_phase(tmp_k / "echo", a.seconds, a.poll_us)
+            echo = echo_phase(tmp_k / "echo", a.seconds, a.poll_us, a.rehearse_us)
             e = (float(np.median(echo)), float(np.percentile(echo, 99)))
             per.setdefault("echo", []).append(e)
             print(f"  round {k + 1}: echo loop: {echo.size} datagrams, median {e[0]:6.0f} us, "
                   f"p99 {e[1]:6.0f} us, max {echo.max():7.0f} us")
             for ctrl in (*TARGETS, *EXTRA):
                 try:
-                    session, st = _flight(tmp_k / ctrl, ctrl, a.seconds, a.poll_us)
+                    session, st = _flight(tmp_k / ctrl, ctrl, a.seconds, a.poll_us,
+                                          a.rehearse_us)
                 except RuntimeError as exc:  # no C compiler, or the build failed
                     print(f"    {ctrl:7s}: not flown ({str(exc).splitlines()[0]})")
                     continue
@@ -171,7 +188,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 3 and sys.argv[1] == "--echo":
-        echo_loop(int(sys.argv[2]), float(sys.argv[3]))
+    if len(sys.argv) > 4 and sys.argv[1] == "--echo":
+        echo_loop(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]))
         sys.exit(0)
     sys.exit(main())
