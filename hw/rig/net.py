@@ -91,16 +91,17 @@ class PolledReceiver:
         the next datagram, on time, would come before its rehearsal.
     window_ns : the poll window either side of the due time (ns); 0 never polls.
 
-    rehearse : called once a period so that it ends ``lead_ns`` before the next
-        datagram is due (it starts the last rehearsal's duration earlier),
-        unless the datagram is already there (then it is received at once) or
-        its due time has passed. A shared CPU evicts a waiting process's cache
-        within a millisecond (measured on a 2-CPU virtual machine: the LQR+I
-        step took 26 us back to back and 225 us after 2 ms of sleep or of
-        spinning; 50-100 us after a dry run of it, 49-77 us), so a dry run of
-        the answer's path just before the datagram is due brings its code and
-        data back. It must not raise; a datagram that arrives during it waits
-        for its end.
+    rehearse : called once a period so that it ends ``lead_ns`` before the next datagram
+        is due (it starts the recent rehearsals' longest duration earlier: a maximum
+        that forgets a sixteenth of itself a period, so one slow rehearsal makes the
+        next start early, and a rehearsal that became longer does not overrun its lead
+        twice), unless the datagram is already there (then it is received at once) or
+        its due time has passed. A shared CPU evicts a waiting process's cache within a
+        millisecond (measured on a 2-CPU virtual machine: the LQR+I step took 26 us back
+        to back and 225 us after 2 ms of sleep or of spinning; 50-100 us after a dry run
+        of it, 49-77 us), so a dry run of the answer's path just before the datagram is
+        due brings its code and data back. It must not raise; a datagram that arrives
+        during it waits for its end.
     lead_ns : the margin between the rehearsal's end and the due time (ns); 0
         never rehearses.
 
@@ -125,8 +126,8 @@ class PolledReceiver:
         self.blocked = 0
         self.rehearsed = 0
         self.early = 0
-        # the last rehearsal's planned start to its end (the wake-up's lateness and its
-        # duration): the next starts that much before its end is due; a first guess
+        # the recent rehearsals' longest planned start to end (the wake-up's lateness and
+        # the duration): the next starts that much before its end is due; a first guess
         self.rehearsal_ns = period_ns // 10
         self.fresh = False  # the last datagram received came after a rehearsal
 
@@ -145,7 +146,8 @@ class PolledReceiver:
                 self.fresh = True
                 # from its planned start (the wake-up's lateness counts), capped: a
                 # preempted one is not taken for the cost of the next
-                self.rehearsal_ns = min(realtime_ns() - max(start, now), self.period // 4)
+                took, est = realtime_ns() - max(start, now), self.rehearsal_ns
+                self.rehearsal_ns = min(max(took, est - est // 16), self.period // 4)
             elif start > now:  # the wake-up itself came past the due time: start earlier
                 self.rehearsal_ns = min(2 * self.rehearsal_ns, self.period // 4)
         if window and due:

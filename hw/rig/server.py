@@ -40,6 +40,16 @@ from hw.sim import MEAS_NAMES
 
 IMU_COLUMNS = ("imu_gx", "imu_gy", "imu_gz", "imu_ax", "imu_ay", "imu_az")
 LATE_NS = 2_000_000  # an answer later than one 2 ms period is late
+# A stage's dry run (Stage.rehearse) may take this share of a period (400 us at 500 Hz)
+# before its next REHEARSAL_BACKOFF dry runs are skipped (about 0.1 s at 500 Hz): in a
+# spell where the host slows the CPU 3-4x a long dry run outlasts its lead and holds the
+# next datagram back. The Python MPC's takes 126-132 us (median, cold cache, quiet 2-CPU
+# virtual machine). Measured there in 8 alternated 10 s loopback flights each, with and
+# without the MPC's dry run (the server's path rehearsed in both): MPC step median 321
+# vs 344 us, latency 487 vs 506 us, 219 vs 249 answers late; with a budget of 250 us and
+# a 0.5 s pause, half the flight went unrehearsed (9-13 pauses a flight).
+REHEARSAL_BUDGET = 0.2
+REHEARSAL_BACKOFF = 50
 # the flag and status bits as plain ints: IntFlag arithmetic costs microseconds a sample
 _ARMED, _IMU_VALID, _WATCHDOG, _MISSED, _RESET = (
     int(f) for f in (pk.Flag.ARMED, pk.Flag.IMU_VALID, pk.Flag.WATCHDOG, pk.Flag.MISSED,
@@ -220,6 +230,7 @@ class LinkStats:
     rehearsed: int = 0  # dry runs of the answer before a sample was due
     early: int = 0  # samples already there when their rehearsal was due (none run)
     rehearsal_failures: int = 0  # dry runs that raised (the real answer is unaffected)
+    rehearsal_backoffs: int = 0  # stage dry runs over budget, each pausing them a while
     stop_reason: str = ""
     stop_answer_sent: bool = False
 
@@ -371,6 +382,8 @@ class Server:
         self._last_seq = 0
         sock = self.sock
         self._last = None  # (datagram, chain level) of the last answer: the rehearsal's
+        self._backoff = 0  # periods the stage's dry run still waits out (over budget)
+        self._budget_ns = int(REHEARSAL_BUDGET * cfg.period_s * 1e9)
         recv = self.receiver = net.PolledReceiver(sock, int(cfg.period_s * 1e9),
                                                   int(cfg.poll_s * 1e9),
                                                   rehearse=self._rehearse,
@@ -533,7 +546,10 @@ class Server:
         The calls of the loop's answer path on the last datagram, from the
         unpack to the pack, with the answering stage's rehearsal in place of its
         step; the estimator is not run (it has no dry run). Nothing is sent,
-        counted or logged. Never raises.
+        counted or logged. A stage's dry run that takes longer than
+        REHEARSAL_BUDGET of a period pauses the stage's dry runs for the next
+        REHEARSAL_BACKOFF rehearsals (the server's own path is still rehearsed).
+        Never raises.
         """
         last = self._last
         if last is None:
@@ -543,8 +559,17 @@ class Server:
             v = pk.unpack_measurement(data)
             rc, _ = self.envelope.clip(v[pk.F_REF])
             x_hat, r = np.array(v[pk.F_MEAS]), np.array(rc)
-            if level < len(self.chain) and self.chain[level].rehearse is not None:
-                self.chain[level].rehearse(v[pk.F_T], x_hat, r)
+            dry = self.chain[level].rehearse if level < len(self.chain) else None
+            if dry is not None and self._backoff:
+                self._backoff -= 1
+            elif dry is not None:
+                s0 = time.perf_counter_ns()
+                dry(v[pk.F_T], x_hat, r)
+                if time.perf_counter_ns() - s0 > self._budget_ns:
+                    # a machine this slow (or one that preempted it) makes the dry run
+                    # outlast its lead and hold the next datagram back: pause them
+                    self._backoff = REHEARSAL_BACKOFF
+                    self.stats.rehearsal_backoffs += 1
             pk.pack_answer(v[pk.F_SEQ], 0, *self.cfg.safe)
         except Exception:  # noqa: BLE001 - real-time code never raises
             self.stats.rehearsal_failures += 1

@@ -317,6 +317,33 @@ def test_the_loop_rehearses_the_stage_that_answered_and_survives_a_failing_rehea
     assert len(rehearsals) - rows.sum() in (0, 1) and rows[0] == 0
 
 
+def test_a_stage_dry_run_over_budget_pauses_the_stage_dry_runs(tmp_path):
+    # the first dry run takes twice its budget: the next REHEARSAL_BACKOFF rehearsals run
+    # the server's own path only (rehearsed still counts them), the stage's are paused
+    calls = []
+
+    def rehearse(t, x, r):
+        calls.append(t)
+        if len(calls) == 1:
+            time.sleep(2 * server.REHEARSAL_BUDGET * 0.002)
+
+    assert server.REHEARSAL_BACKOFF >= 40
+    chain = [server.Stage("c", Counting(), rehearse=rehearse)] + server.last_resort(PLANT)
+    srv, th, cli = _start(chain, tmp_path)
+    t0 = time.perf_counter()
+    n = 40  # fewer rehearsals than the pause lasts
+    for seq in range(n):
+        time.sleep(max(t0 + seq * 0.002 - time.perf_counter(), 0.0))
+        _send(cli, srv, seq)
+        assert _answer(cli)[0] == seq
+    _stop(srv, th)
+    link = hlog.load(tmp_path / "s.npz").meta["link"]
+    assert (len(calls), link["rehearsal_backoffs"]) == (1, 1), link
+    # the server's path went on being rehearsed (5 % of the periods: a shared machine
+    # may hold the client past due times)
+    assert link["rehearsed"] >= max(n // 20, 2), link
+
+
 def test_the_queue_replay_gives_a_stall_its_backlog_and_the_loop_its_own_work():
     ms = 1_000_000
     quiet = stalls.CpuRecord()
