@@ -245,6 +245,32 @@ class MpcController:
         self.last_source = src
         return v
 
+    def rehearse(self, t: float, x_hat: np.ndarray, r: np.ndarray) -> None:
+        """A dry run of :meth:`answer` short of its QP solve; no lasting effect.
+
+        For a real-time loop, just before its next sample (hw.rig.net.PolledReceiver):
+        on a shared CPU the step's code and data leave the cache while the loop
+        waits. The same calls as :meth:`_step` on the same data, the last solution
+        standing in for the solve's: a dry solve would move OSQP's warm start, so
+        the answers would change. The buffers it writes (the QP's parameter and
+        data vectors) are rewritten whole by the next step. Measured offline
+        (report_2019 design, joystick references, 1.5 ms sleep before each step,
+        2-CPU virtual machine): the step 306-309 -> 278-282 us, the dry run itself
+        126-132 us.
+        """
+        good = sample_lists(np.asarray(x_hat, float), np.asarray(r, float))
+        if good is None:
+            return
+        xs, r_in = good
+        rs = shape_floats(r_in, xs, np.asarray(self._env, dtype=float).tolist())
+        dz, z_ref, u_ref, _, _ = self._deviation(xs, rs)
+        self.qp.vectors(self._fill(dz, z_ref, u_ref, xs))
+        u_prev = self._u_prev
+        try:
+            self._to_motors((self.qp.inputs(dz) + u_ref)[0])
+        finally:
+            self._u_prev = u_prev
+
     def settle(self) -> None:
         """The pending part of the last answer: conditional integration (anti-windup).
 

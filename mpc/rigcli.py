@@ -67,11 +67,9 @@ def _mpc(design: hparams.RigParams) -> server.Stage:
         # next stage takes over, and the server counts it
         return None if ctrl.last_source in (Source.LQR, Source.HOVER) else u
 
-    # not rehearsed beyond the server's own path: a dry run of the MPC short of its solve
-    # takes 270-430 us of CPU, and in a spell where the host slows the CPU 3-4x it
-    # outlasts its lead and holds the next datagram back (one loaded 60 s test flight
-    # each: 35 answers late for the bridge's own reasons with it, 14 without; bar 30)
-    return server.Stage("mpc", step, ctrl.reset, ctrl.settle)
+    # rehearsed short of its solve (MpcController.rehearse), within the server's budget
+    # (hw.rig.server.REHEARSAL_BUDGET)
+    return server.Stage("mpc", step, ctrl.reset, ctrl.settle, rehearse=ctrl.rehearse)
 
 
 #: name -> the chain's controllers, best first (the server appends hover and zero).
@@ -287,7 +285,8 @@ def _print_stats(path: str, s: dict) -> None:
               + (f"; taken polling {st['polled']}, in a blocking receive {st['blocked']}"
                  if "polled" in st else "")
               + (f"; rehearsed {st['rehearsed']} (sample early {st['early']}, failed "
-                 f"{st['rehearsal_failures']})" if "rehearsed" in st else ""))
+                 f"{st['rehearsal_failures']}, the controller's paused over budget "
+                 f"{st.get('rehearsal_backoffs', 0)} times)" if "rehearsed" in st else ""))
         print(f"  sequence: {st['gaps']} gaps, {st['lost']} lost, {st['stale']} stale "
               f"({st['recovered']} reordered)")
         print(f"  clipped: references {st['ref_clipped']}, voltages {st['v_clipped']}; "

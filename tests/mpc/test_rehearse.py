@@ -3,8 +3,9 @@
 The rig server rehearses the answering stage just before each sample is due
 (hw.rig.server.ServerConfig.rehearse_s). The same input sequence, fed once plainly
 and once with a rehearsal on other data before every step, must give the same
-commands bit for bit: a rehearsal that moved an integrator, the output hold or the C
-context would change them.
+commands bit for bit: a rehearsal that moved an integrator, the output hold, the
+MPC's plan, its anti-windup, its solver's warm start or the C context would change
+them.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pytest
 from hw.params import preset
 from hw.sim import PLANT_DT
 from mpc.baseline import LQR, LQRI, PDPitch
+from mpc.controller import MpcController
 
 PLANT = preset("report_2019")
 N = 600  # 1.2 s at 500 Hz: past the MPC's cold start and through a bad sample
@@ -58,8 +60,9 @@ def _c(name):
 
 
 @pytest.mark.parametrize("make", [lambda: PDPitch(PLANT), lambda: LQR(PLANT),
-                                  lambda: LQRI(PLANT), lambda: _c("lqri-c")],
-                         ids=["pd", "lqr", "lqri", "lqri-c"])
+                                  lambda: LQRI(PLANT), lambda: MpcController(PLANT),
+                                  lambda: _c("lqri-c")],
+                         ids=["pd", "lqr", "lqri", "mpc", "lqri-c"])
 def test_rehearsals_leave_the_commands_bit_for_bit(make):
     plain = _commands(make(), rehearse=False)
     rehearsed = _commands(make(), rehearse=True)  # (a C export: the same library, reset)
@@ -79,3 +82,20 @@ def test_a_c_rehearsal_restores_the_context_and_an_mpc_export_has_none():
     np.testing.assert_array_equal(c.counters(), steps)
     assert _c("mpc-c").rehearse is None  # its solver's workspace is not in the context
 
+
+
+def test_an_mpc_rehearsal_does_not_touch_the_solver_or_its_record():
+    c = MpcController(PLANT)
+    seq = _inputs()
+    for t, x, r in seq[:50]:
+        c.step(t, x, r)
+    x_before, y_before = c.qp.x.copy(), c.qp.y.copy()
+    steps, iters = c._log.n, c.qp.iters
+    gamma, plan, u_prev = c.gamma.copy(), c._plan.copy(), c._u_prev.copy()
+    c.rehearse(*seq[400])
+    np.testing.assert_array_equal(c.qp.x, x_before)
+    np.testing.assert_array_equal(c.qp.y, y_before)
+    assert (c._log.n, c.qp.iters) == (steps, iters)
+    np.testing.assert_array_equal(c.gamma, gamma)
+    np.testing.assert_array_equal(c._plan, plan)
+    np.testing.assert_array_equal(c._u_prev, u_prev)

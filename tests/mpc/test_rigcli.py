@@ -105,7 +105,8 @@ def _session(path, n, complete):
             w.flush()
     if complete:
         st = server.LinkStats(levels={"lqri": n}, stage_failures={}, answered=n, received=n,
-                              late=1, stop_reason="SIGINT", rehearsed=n - 3, early=2)
+                              late=1, stop_reason="SIGINT", rehearsed=n - 3, early=2,
+                              rehearsal_backoffs=4)
         w.close({"link": st.summary()})
     else:
         w.abandon()
@@ -118,7 +119,8 @@ def test_stats_of_a_clean_and_of_a_crashed_session(tmp_path, capsys):
     assert "1200 samples" in out and "late (> 2 ms): 1 of 1200" in out
     assert "median 100 us" in out and "lqri 1200" in out
     assert "gap-free stretches: 1, the longest 2.398 s" in out  # 1200 rows at 2 ms, no gap
-    assert "rehearsed 1197 (sample early 2, failed 0)" in out
+    assert ("rehearsed 1197 (sample early 2, failed 0, the controller's paused over budget 4 "
+            "times)") in out
     _session(tmp_path / "crash.npz", 1200, False)
     assert rigcli.main(["stats", str(tmp_path / "crash.npz")]) == 1  # cannot be trusted whole
     cap = capsys.readouterr()
