@@ -31,7 +31,9 @@ def test_first_afternoon_runs(tmp_path, monkeypatch):
                       for o in c.get("outputs", []))
     images = sum("image/png" in o.get("data", {}) for c in nb.cells if c.cell_type == "code"
                  for o in c.get("outputs", []))
-    assert images >= 4  # compare, residuals, the comparison (and the inspection plot)
+    # compare, residuals, the comparison, and with the real logs the inspection plot
+    real = (real_data_root() / "manifest.json").exists()
+    assert images >= (4 if real else 3), (images, real)
     assert "converged: True" in texts
     drift = float(texts.split("elevation moved ")[1].split(" rad")[0])
     # at the hover voltage the FMU's arm holds its level within a tenth of a millirad

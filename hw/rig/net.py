@@ -146,8 +146,8 @@ class PolledReceiver:
                 self.fresh = True
                 # from its planned start (the wake-up's lateness counts), capped: a
                 # preempted one is not taken for the cost of the next
-                took, est = realtime_ns() - max(start, now), self.rehearsal_ns
-                self.rehearsal_ns = min(max(took, est - est // 16), self.period // 4)
+                self.rehearsal_ns = rehearsal_estimate(realtime_ns() - max(start, now),
+                                                       self.rehearsal_ns, self.period)
             elif start > now:  # the wake-up itself came past the due time: start earlier
                 self.rehearsal_ns = min(2 * self.rehearsal_ns, self.period // 4)
         if window and due:
@@ -169,6 +169,17 @@ class PolledReceiver:
             self.blocked += 1
         self.due = next_due(due, got[2] or realtime_ns(), self.period)
         return got
+
+
+def rehearsal_estimate(took: int, est: int, period: int) -> int:
+    """How long before its end the next rehearsal starts (ns), after one that took
+    ``took`` from its planned start (``est`` the estimate it started on).
+
+    The recent rehearsals' longest: a maximum that forgets a sixteenth of itself
+    a period, capped at a quarter period (a preempted rehearsal is not taken for
+    the cost of the next).
+    """
+    return min(max(took, est - est // 16), period // 4)
 
 
 def next_due(due: int, arrival: int, period: int) -> int:

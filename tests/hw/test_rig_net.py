@@ -153,26 +153,18 @@ def test_a_rehearsal_runs_before_each_datagram_due_and_not_when_one_waits(link):
     assert (recv.early, len(times), recv.fresh) == (early + 1, done, False)
 
 
-def test_the_rehearsal_estimate_remembers_a_slow_one(link):
-    # each rehearsal sends the datagram it comes before; the first takes 0.6 ms (more
-    # than the 0.5 ms cap), the next none: the second starts as early as the first
-    # did, less a sixteenth (the last one's duration alone would start it at its due)
-    rx, tx = link
-    slow = [True, False]
-
-    def rehearse():
-        if slow.pop(0):
-            end = time.perf_counter() + 0.0006
-            while time.perf_counter() < end:
-                pass
-        tx.sendto(b"x", rx.getsockname())
-
-    recv = net.PolledReceiver(rx, PERIOD_NS, 0, rehearse=rehearse, lead_ns=100_000)
-    cap = PERIOD_NS // 4
-    for expect in (cap, cap - cap // 16):
-        recv.due = net.realtime_ns() + PERIOD_NS
-        assert recv()[0] == b"x" and recv.fresh
-        assert expect <= recv.rehearsal_ns <= cap, (recv.rehearsal_ns, expect)
+def test_the_rehearsal_estimate_remembers_a_slow_one():
+    # a slow rehearsal (0.3 ms) among quick ones (0.05 ms): the next ones start as early,
+    # less a sixteenth a period, until the quick ones' own duration; one longer than a
+    # quarter period (preempted) counts as a quarter period
+    est, seen = PERIOD_NS // 10, []
+    for took in [50_000] * 3 + [300_000] + [50_000] * 40 + [900_000]:
+        est = net.rehearsal_estimate(took, est, PERIOD_NS)
+        seen.append(est)
+    assert seen[2] >= 50_000 and seen[3] == 300_000
+    assert seen[4] == 300_000 - 300_000 // 16 and all(
+        a > b for a, b in zip(seen[3:30], seen[4:31], strict=True))
+    assert seen[-2] == 50_000 and seen[-1] == PERIOD_NS // 4
 
 
 @pytest.mark.parametrize("period, window, lead", [(0, 0, 0), (-1, 10, 0), (PERIOD_NS, -1, 0),
