@@ -258,13 +258,11 @@ class MpcController:
         2-CPU virtual machine): the step 306-309 -> 278-282 us, the dry run itself
         126-132 us.
         """
-        good = sample_lists(np.asarray(x_hat, float), np.asarray(r, float))
-        if good is None:
+        prep = self._prepared(x_hat, r)
+        if prep is None:
             return
-        xs, r_in = good
-        rs = shape_floats(r_in, xs, np.asarray(self._env, dtype=float).tolist())
-        dz, z_ref, u_ref, _, _ = self._deviation(xs, rs)
-        self.qp.vectors(self._fill(dz, z_ref, u_ref, xs))
+        _, _, _, (dz, _, u_ref, _, _), pi = prep
+        self.qp.vectors(pi)
         u_prev = self._u_prev
         try:
             self._to_motors((self.qp.inputs(dz) + u_ref)[0])
@@ -317,16 +315,28 @@ class MpcController:
         pi[lay.pi_uprev:lay.pi_uprev + 2] = self._u_prev
         return pi
 
-    def _step(self, t, x_hat, r):
-        pr, lay = self.pred, self.qp.layout
+    def _prepared(self, x_hat, r):
+        """The QP data of a sample, for :meth:`_step` and :meth:`rehearse`; None if bad.
+
+        (xs, r_in, rs, (dz, z_ref, u_ref, r_t, x), pi): the sample x_hat (6,) and
+        r (4,) as float lists, the reference shaped to the envelope (4), the
+        deviation of :meth:`_deviation` and the QP's parameter vector (:meth:`_fill`).
+        """
         good = sample_lists(np.asarray(x_hat, float), np.asarray(r, float))
         if good is None:
+            return None
+        xs, r_in = good
+        rs = shape_floats(r_in, xs, np.asarray(self._env, dtype=float).tolist())
+        dev = self._deviation(xs, rs)
+        return xs, r_in, rs, dev, self._fill(dev[0], dev[1], dev[2], xs)
+
+    def _step(self, t, x_hat, r):
+        pr, lay = self.pred, self.qp.layout
+        prep = self._prepared(x_hat, r)
+        if prep is None:
             # never feed garbage to the solver (it would poison the warm start)
             return (*self._plan_or_hover(t), Cause.BAD_INPUT, 0)
-        xs, r_in = good
-        r = shape_floats(r_in, xs, np.asarray(self._env, dtype=float).tolist())
-        dz, z_ref, u_ref, r_t, x = self._deviation(xs, r)
-        pi = self._fill(dz, z_ref, u_ref, xs)
+        xs, r_in, r, (dz, z_ref, u_ref, r_t, x), pi = prep
         if self._cold:
             self.qp.warm_start_unconstrained(dz)
             self._cold = False

@@ -382,7 +382,7 @@ class Server:
         self._last_seq = 0
         sock = self.sock
         self._last = None  # (datagram, chain level) of the last answer: the rehearsal's
-        self._backoff = 0  # periods the stage's dry run still waits out (over budget)
+        self._backoff = 0  # the stage's dry runs still skipped after one over budget
         self._budget_ns = int(REHEARSAL_BUDGET * cfg.period_s * 1e9)
         recv = self.receiver = net.PolledReceiver(sock, int(cfg.period_s * 1e9),
                                                   int(cfg.poll_s * 1e9),
