@@ -254,8 +254,10 @@ DESIGNS = ("present", "lean")
 #:   >= 0: 2 rows.
 #:
 #: Measured on every scenario of heli-compare (report_2019, the documented
-#: perturbed plant): primary IAE within 0.4 % of the present design's, the
-#: same limit excursions (tests/mpc/test_lean.py holds it to 2 %).
+#: perturbed plant): primary IAE within 0.42 % of the present design's with
+#: the solver checking termination every 5 iterations, the same limit
+#: excursions (tests/mpc/test_lean.py holds it to 2 %); the present design
+#: checking every 2 (OSQP_SETTINGS) is 1.7 % better on pitch_erate_large.
 LEAN = dict(blocks=(10, 40, 150), n_blocks=3, motor_at=(0, 1), pitch_at=(2, 3), e_at=(3,))
 
 
@@ -287,15 +289,22 @@ def options_config(name: str, p_max: float, block: int, n_blocks: int, **changes
 
 #: Fixed solver settings: no rho adaptation (adaptive_rho off) so a run is
 #: repeatable; no polishing (its extra factorization is a latency spike);
-#: no duality-gap test; termination checked every 5 iterations; an iteration
-#: cap after which the controller falls back. rho and the tolerances were
-#: chosen on the report's pitch/elevation-rate steps into the clamp (10 s,
-#: 5000 steps, pre-stabilized): rho 0.05 and eps 1e-3 gave median 5 / p99 10
-#: iterations and no capped step (rho 0.3: p99 65, 12 capped; 1.0: 40 capped);
-#: eps 1e-4 doubled the iterations for an IAE change under 1 %.
+#: no duality-gap test; an iteration cap after which the controller falls
+#: back. rho and the tolerances were chosen on the report's pitch/elevation-rate
+#: steps into the clamp (10 s, 5000 steps, pre-stabilized): rho 0.05 and eps
+#: 1e-3 gave no capped step (rho 0.3: 12 capped; 1.0: 40 capped); eps 1e-4
+#: doubled the iterations for an IAE change under 1 %.
+#: Termination is checked every second iteration: warm-started from the
+#: previous sample (2 ms before), the second iterate mostly meets the
+#: tolerances. Against a check every 5 iterations (report_2019 design, replayed
+#: QP sequences of 10 s runs, 4000 solves each, 3 times): iterations median 5 -> 2, OSQP's
+#: solve median 98-104 -> 62-63 us (joystick), 77 -> 47 us (pitch square); every
+#: scenario of heli-compare within 0.24 % of its MPC IAE, both designs. A check
+#: at every iteration (1 iteration, 34 us) cost the lean design 3-4 % IAE on the
+#: large pitch scenarios (pitch_erate_large 0.739 -> 0.762).
 OSQP_SETTINGS = dict(
     eps_abs=1e-3, eps_rel=1e-3, max_iter=80, rho=0.05, sigma=1e-6, alpha=1.6,
-    adaptive_rho=False, polishing=False, warm_starting=True, check_termination=5,
+    adaptive_rho=False, polishing=False, warm_starting=True, check_termination=2,
     check_dualgap=False,
     scaling=10, verbose=False,
 )
